@@ -96,6 +96,10 @@ _RADIUS_OF_HEIGHT: dict[str, float] = {
 _THICK_RADII = ("neck_radius", "upper_arm_radius", "lower_arm_radius",
                 "upper_leg_radius", "lower_leg_radius")
 DEFAULT_DEPTH_RATIO = 0.6
+#: parameters whose defaults need the pose, resolved in :func:`build_body_model`
+_DERIVED_IN_BUILD = ("pelvis_front", "pelvis_back", "waist_front", "waist_back", "chest_front",
+                     "chest_back", "shoulder_front", "shoulder_back", "hand_length",
+                     "foot_length")
 
 
 class BodyParamsError(ValueError):
@@ -123,6 +127,14 @@ class BodyParams:
         shoulder_width: torso width at shoulder level (default: the upperArm-joint spacing,
             at least 0.19 H).
         floor_offset: metres added to the derived floor height (default 0).
+        pelvis_front, pelvis_back, waist_front, waist_back, chest_front, chest_back,
+            shoulder_front, shoulder_back: how far the pelvis, waist, chest and shoulder
+            rings reach forward / backward from the torso axis (default: half the ring's
+            depth each way; a calibration fit sets them from touches on belly and back).
+        hand_length: length of the hand segment from the wrist along the hand bone (default:
+            from the rig's finger joints where it has them, else 0.45 x the forearm).
+        foot_length: length of the foot segment from the ankle towards the toes (default:
+            from the toe joints where the rig has them, else 0.15 H).
     """
 
     depth_ratio: float | None = None
@@ -140,6 +152,16 @@ class BodyParams:
     chest_width: float | None = None
     shoulder_width: float | None = None
     floor_offset: float | None = None
+    pelvis_front: float | None = None
+    pelvis_back: float | None = None
+    waist_front: float | None = None
+    waist_back: float | None = None
+    chest_front: float | None = None
+    chest_back: float | None = None
+    shoulder_front: float | None = None
+    shoulder_back: float | None = None
+    hand_length: float | None = None
+    foot_length: float | None = None
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -201,6 +223,10 @@ class BodyModel:
         up, lateral, forward: (3,) unit body axes in the calibration pose (world).
         torso_widths, torso_depths: (5,) full width / depth of the pelvis, waist, chest,
             shoulder and neck rings, metres.
+        eff_dir_local: (4, 3) unit direction of each effector's segment (left/right hand:
+            along the hand bone; left/right foot: ankle towards the toes) in the effector
+            joint's own frame; eff_length: (4,) segment lengths [m] (hand_length,
+            foot_length). The segment starts at the effector joint.
         overrides: the parameters the model was built from (None = derived), so it can be
             rebuilt with changes (:meth:`BodyParams.merged`).
     """
@@ -224,6 +250,8 @@ class BodyModel:
     forward: NDArray[np.float64]
     torso_widths: NDArray[np.float64]
     torso_depths: NDArray[np.float64]
+    eff_dir_local: NDArray[np.float64] = field(default_factory=lambda: np.zeros((4, 3)))
+    eff_length: NDArray[np.float64] = field(default_factory=lambda: np.zeros(4))
     overrides: BodyParams = field(default_factory=BodyParams)
 
     @property
@@ -282,11 +310,64 @@ def _body_axes(skeleton: Skeleton, P: NDArray[np.float64], ids: Mapping[str, int
     return up, lat, fwd
 
 
+def _effector_segments(skeleton: Skeleton, G: NDArray[np.float64], P: NDArray[np.float64],
+                       ids: Mapping[str, int], up: NDArray[np.float64],
+                       fwd: NDArray[np.float64], h_est: float, r: BodyParams
+                       ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Hand and foot segments: (4, 3) unit directions in the effector joints' frames and
+    (4,) lengths [m], in the order leftHand, rightHand, leftFoot, rightFoot.
+
+    A hand points from the wrist to the mean of its descendant joints (fingers, End Sites),
+    else along the forearm; its length is the farthest descendant along that direction, else
+    0.45 of the forearm. A foot points from the ankle to its toes (or descendants) projected
+    on the ground plane, else forward; its length the farthest toe along it, else 0.15 H.
+    ``hand_length`` / ``foot_length`` override the lengths.
+    """
+    dirs = np.zeros((4, 3))
+    lens = np.zeros(4)
+    for e, (eff, parent) in enumerate((("leftHand", "leftLowerArm"),
+                                       ("rightHand", "rightLowerArm"),
+                                       ("leftFoot", "leftLowerLeg"),
+                                       ("rightFoot", "rightLowerLeg"))):
+        j = ids[eff]
+        desc = _descendants(skeleton, j)
+        if e >= 2 and ids.get(eff.replace("Foot", "Toes"), -1) >= 0:
+            toes = ids[eff.replace("Foot", "Toes")]
+            desc = [toes] + _descendants(skeleton, toes)
+        pts = P[desc] - P[j] if desc else np.zeros((0, 3))
+        if e < 2:
+            fore = P[j] - P[ids[parent]]
+            d = _unit(pts.mean(axis=0)) if len(pts) else None
+            d = d if d is not None else _unit(fore)
+            d = d if d is not None else -up
+            length = float(np.max(pts @ d)) if len(pts) else 0.0
+            if length < 0.02 * h_est:
+                length = 0.45 * float(np.linalg.norm(fore))
+            explicit = r.hand_length
+        else:
+            flat = pts - np.outer(pts @ up, up) if len(pts) else pts
+            d = _unit(flat.mean(axis=0)) if len(pts) else None
+            d = d if d is not None and float(np.dot(d, fwd)) > 0.0 else fwd
+            length = float(np.max(pts @ d)) if len(pts) else 0.0
+            if length < 0.03 * h_est:
+                length = 0.15 * h_est
+            explicit = r.foot_length
+        if explicit is not None:
+            length = float(explicit)
+        dirs[e] = rotate(conj(G[j]), d)
+        lens[e] = max(length, 1e-3)
+    return dirs, lens
+
+
 def _ring(centre: NDArray[np.float64], lat: NDArray[np.float64], fwd: NDArray[np.float64],
-          half_w: float, half_d: float) -> NDArray[np.float64]:
+          half_w: float, front: float, back: float | None = None) -> NDArray[np.float64]:
+    """RING_VERTICES points of an ellipse around ``centre``: half-width ``half_w`` along
+    ``lat``, reaching ``front`` along ``fwd`` and ``back`` (default ``front``) against it."""
     th = 2.0 * np.pi * np.arange(RING_VERTICES) / RING_VERTICES
+    s = np.sin(th)
+    d = np.where(s >= 0.0, front, front if back is None else back)
     return (centre[None] + half_w * np.cos(th)[:, None] * lat[None]
-            + half_d * np.sin(th)[:, None] * fwd[None])
+            + (d * s)[:, None] * fwd[None])
 
 
 def _closed_tube(first: int, nrings: int, bottom: int, top: int,
@@ -317,7 +398,7 @@ def _resolve(p: BodyParams, h_est: float, hip_sp: float, sh_sp: float) -> BodyPa
     for key, frac in _RADIUS_OF_HEIGHT.items():
         default[key] = frac * h_est * (thick if key in _THICK_RADII else 1.0)
     res = {k: v if (v := getattr(p, k)) is not None else default.get(k, 0.0)
-           for k in BodyParams.keys()}
+           for k in BodyParams.keys() if k not in _DERIVED_IN_BUILD}
     if p.waist_width is None:
         res["waist_width"] = 0.45 * (res["pelvis_width"] + res["chest_width"])
     return BodyParams(**res)
@@ -374,7 +455,7 @@ def build_body_model(skeleton: Skeleton, humanoid: HumanoidMap, rest_rot: NDArra
     r = _resolve(params if params is not None else BodyParams(), h_est,
                  abs(float(np.dot(P[ids["leftUpperLeg"]] - P[ids["rightUpperLeg"]], lat))),
                  abs(float(np.dot(P[ids["leftUpperArm"]] - P[ids["rightUpperArm"]], lat))))
-    f = {k.name: float(getattr(r, k.name)) for k in fields(r)}
+    f = {k.name: float(v) for k in fields(r) if (v := getattr(r, k.name)) is not None}
 
     # ---- torso: heights along up from the upperLeg mid-point, kept strictly increasing
     step = 0.005 * h_est
@@ -390,6 +471,19 @@ def build_body_model(skeleton: Skeleton, humanoid: HumanoidMap, rest_rot: NDArra
     widths = [f["pelvis_width"], f["waist_width"], f["chest_width"], f["shoulder_width"],
               2.0 * f["neck_radius"]]
     depths = [widths[0] * dr, widths[1] * dr, widths[2] * dr, 0.75 * widths[3] * dr, widths[4]]
+    fronts, backs = [0.5 * d for d in depths], [0.5 * d for d in depths]
+    for i, ring in enumerate(("pelvis", "waist", "chest", "shoulder")):
+        if getattr(r, ring + "_front") is not None:
+            fronts[i] = f[ring + "_front"]
+        if getattr(r, ring + "_back") is not None:
+            backs[i] = f[ring + "_back"]
+        depths[i] = fronts[i] + backs[i]
+    eff_dir, eff_len = _effector_segments(skeleton, G, P, ids, up, fwd, h_est, r)
+    r = replace(r, **{ring + "_front": fronts[i] for i, ring in
+                      enumerate(("pelvis", "waist", "chest", "shoulder"))},
+                **{ring + "_back": backs[i] for i, ring in
+                   enumerate(("pelvis", "waist", "chest", "shoulder"))},
+                hand_length=float(eff_len[0]), foot_length=float(eff_len[2]))
     chest = ids["chest"] if ids["chest"] >= 0 else ids["spine"]
     ring_joint = [ids["hips"], ids["spine"], chest, torso_top, torso_top]
     anchor = P[neck] if neck >= 0 else P[head]
@@ -399,7 +493,7 @@ def build_body_model(skeleton: Skeleton, humanoid: HumanoidMap, rest_rot: NDArra
     joint_of = [ids["hips"], neck if neck >= 0 else torso_top]
     for i in range(5):
         centre = bottom + heights[i] * up + (perp_neck if i == 4 else 0.0)
-        world.append(_ring(centre, lat, fwd, 0.5 * widths[i], 0.5 * depths[i]))
+        world.append(_ring(centre, lat, fwd, 0.5 * widths[i], fronts[i], backs[i]))
         joint_of += [ring_joint[i]] * RING_VERTICES
     t_tris, t_regs = _closed_tube(2, 5, 0, 1, [PELVIS, BELLY, CHEST, CHEST], PELVIS, HEAD)
 
@@ -431,7 +525,8 @@ def build_body_model(skeleton: Skeleton, humanoid: HumanoidMap, rest_rot: NDArra
         hand_radius=f["hand_radius"], foot_radius=f["foot_radius"],
         floor_height=float(floor), height=float(head_top[1]) - float(floor),
         params=r, up=up, lateral=lat, forward=fwd, torso_widths=np.array(widths),
-        torso_depths=np.array(depths), overrides=params if params is not None else BodyParams())
+        torso_depths=np.array(depths), eff_dir_local=eff_dir, eff_length=eff_len,
+        overrides=params if params is not None else BodyParams())
 
 
 # ------------------------------------------------------------------------------ posing
