@@ -399,6 +399,7 @@ def _resolve(p: BodyParams, h_est: float, hip_sp: float, sh_sp: float) -> BodyPa
         default[key] = frac * h_est * (thick if key in _THICK_RADII else 1.0)
     res = {k: v if (v := getattr(p, k)) is not None else default.get(k, 0.0)
            for k in BodyParams.keys() if k not in _DERIVED_IN_BUILD}
+    res.update({k: getattr(p, k) for k in _DERIVED_IN_BUILD})  # None: derived in the build
     if p.waist_width is None:
         res["waist_width"] = 0.45 * (res["pelvis_width"] + res["chest_width"])
     return BodyParams(**res)
