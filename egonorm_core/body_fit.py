@@ -19,8 +19,9 @@ Pure computation, no I/O. Steps of :func:`fit_body`:
      radii; where even the smallest allowed radius intersects, the nearest torso ring
      (pelvis, waist or chest) narrows by the rest.
 
-3. Holds: Levenberg-Marquardt over :data:`FIT_KEYS` minimising
-   ``sum((gap_i / 1 mm)^2) + sum(((x_k - x0_k) / (prior_sigma x0_k))^2)``, where ``gap_i``
+3. Holds: Levenberg-Marquardt over the keys the holds' places may move (:data:`PLACE_KEYS`)
+   minimising ``sum(rho(gap_i) / 1 mm^2) + sum(((x_k - x0_k) / (prior_sigma x0_k))^2)``
+   (``rho`` the soft-L1 loss with scale ``robust_scale``), where ``gap_i``
    is the hold's palm point's signed distance to its place's component minus the hand
    radius (the palm's surface touching the body) and ``x0`` the parameters after step 2
    (so keys no hold constrains keep their value). Mesh places use the head+torso mesh;
@@ -75,6 +76,18 @@ MAX_WIDTH = 0.45
 MAX_EXTENT = 0.25
 _FLOOR = 1e-3            # metres: the solver never goes below (then refused as zero)
 _SIGMA_HOLD = 1e-3       # metres
+#: the parameters each place's holds may move (the rings around the touched height and side)
+PLACE_KEYS: dict[str, tuple[str, ...]] = {
+    "head top": ("head_radius",), "face": ("head_radius",),
+    "back of the head": ("head_radius",),
+    "chest": ("waist_front", "chest_front", "shoulder_front"),
+    "belly": ("pelvis_front", "waist_front", "chest_front"),
+    "lower back": ("pelvis_back", "waist_back", "chest_back"),
+    "left hip": ("pelvis_width", "waist_width"), "right hip": ("pelvis_width", "waist_width"),
+    "left thigh": ("upper_leg_radius",), "right thigh": ("upper_leg_radius",),
+    "left knee": ("upper_leg_radius", "lower_leg_radius"),
+    "right knee": ("upper_leg_radius", "lower_leg_radius"),
+    "left forearm": ("lower_arm_radius",), "right forearm": ("lower_arm_radius",)}
 _PLACE_CAPSULES: dict[str, tuple[int, ...]] = {
     "left thigh": (LEFT_UPPER_LEG,), "right thigh": (RIGHT_UPPER_LEG,),
     "left knee": (LEFT_UPPER_LEG, LEFT_LOWER_LEG),
@@ -99,15 +112,17 @@ class FitSettings:
         min_radius_fraction: motion bounds never shrink a radius or ring width below this
             fraction of its typical value.
         prior_sigma: relative spread of the typical values in the hold fit.
+        robust_scale: hold gaps beyond this [m] weigh linearly, not quadratically.
         max_iterations: Levenberg-Marquardt iterations.
         max_frames: frames sampled evenly for the arms-at-the-sides check.
     """
 
-    leg_percentile: float = 1.0
+    leg_percentile: float = 0.0
     arm_percentile: float = 5.0
     margin: float = 0.003
-    min_radius_fraction: float = 0.5
+    min_radius_fraction: float = 0.3
     prior_sigma: float = 0.25
+    robust_scale: float = 0.005
     max_iterations: int = 40
     max_frames: int = 400
 
@@ -423,19 +438,26 @@ def fit_body(ch: Character, take: TakePose, holds: Sequence[Hold] = (),
         busy[hd.hand][hd.start:hd.end] = True
     _arm_bounds(ch, take, v, typical, busy, s, notes, limits, progress)
     if holds:
-        x0 = np.array([v[k] for k in FIT_KEYS])
+        free = [k for k in FIT_KEYS if any(k in PLACE_KEYS[h.place] for h in holds)]
+        x0 = np.array([v[k] for k in free])
+        before = dict(v)
 
         def gaps(x: NDArray[np.float64]) -> NDArray[np.float64]:
             try:
-                model = _build(ch, dict(zip(FIT_KEYS, x.tolist(), strict=True)))
+                model = _build(ch, v | dict(zip(free, x.tolist(), strict=True)))
             except (BodyParamsError, ValueError):
                 return np.full(len(holds), 1.0)
-            return hold_gaps(ch, model, take, holds)
+            r = hold_gaps(ch, model, take, holds)
+            # soft-L1: quadratic within ``robust_scale``, linear beyond (disagreeing holds
+            # must not drag the other parameters)
+            c = s.robust_scale
+            return np.asarray(np.sign(r) * np.sqrt(2.0 * c * c * (np.sqrt(1.0 + (r / c) ** 2)
+                                                                  - 1.0)))
 
         x = _levenberg_marquardt(gaps, x0, s.prior_sigma * x0, s.max_iterations)
-        v = dict(zip(FIT_KEYS, x.tolist(), strict=True))
+        v = v | dict(zip(free, x.tolist(), strict=True))
         for k, limit in limits.items():
-            if v[k] > limit + 1e-4:
+            if k in free and v[k] > max(limit, before[k]) + 1e-4:
                 notes.append(f"{k} {100 * v[k]:.1f} cm from the holds exceeds the motion "
                              f"bound {100 * limit:.1f} cm: the holds win")
     model = _build(ch, v)

@@ -3,12 +3,13 @@
 Pure computation on a take already in metres (:class:`TakePose`). A *hold* is a run of
 frames in which a hand's palm point moves slower than ``speed_threshold`` (m/s) in the body's
 own frame (the hips joint's frame, so swaying or walking with a hand on the hip still counts)
-for at least ``min_duration`` seconds (the run of slow frames widened by half the window at
-each end, where the window reaches into the motion before and after), while the hand's surface is within ``near_distance``
+for at least ``min_duration`` seconds, while the hand's surface is within ``near_distance``
 (a fraction of the standing height) of the performer's current body model. The palm point is
 the middle of the hand segment: wrist + ``BodyModel.eff_dir_local`` (turned by the wrist's
 world rotation) x ``eff_length / 2``. The speed is the displacement over ``speed_window``
-seconds (centred) divided by that time, which averages out marker jitter.
+seconds (centred) divided by that time, which averages out marker jitter; the run of slow
+frames is widened by half the window at each end (where the window reached into the motion
+before and after).
 
 Each hold is classified to a body place (:data:`PLACES`) from the nearest component of the
 current model (the hand's own arm excluded), mapped back into the calibration pose through
@@ -17,9 +18,10 @@ that component's joint, in the body's own axes (``up``, ``lateral``, ``forward``
 - the head blob: ``head top`` when the point lies within ~57 degrees of straight up from the
   blob's centre, else ``face`` (in front of the centre) or ``back of the head``;
 - the torso mesh, at height ``h`` above the upperLeg joints' mid-point (``S`` = the span to
-  the upperArm joints' mid-point), in front (more than 30 degrees from the side), behind or
-  at a side: front ``chest`` (h >= 0.55 S) or ``belly``; behind ``lower back`` (h < 0.6 S);
-  side ``left hip`` / ``right hip`` (h < 0.5 S). The neck, upper back and flanks are not
+  the upperArm joints' mid-point), in front (within 30 degrees of straight ahead, measured
+  in the torso's own elliptical proportions at that height), behind (likewise) or at a
+  side: front ``chest`` (h >= 0.55 S) or ``belly``; behind ``lower back`` (h < 0.6 S); side
+  ``left hip`` / ``right hip`` (h < 0.6 S). The neck, upper back and flanks are not
   places;
 - an upper leg capsule: ``left knee`` / ``right knee`` beyond 80 % of its length, else
   ``left thigh`` / ``right thigh`` unless the palm is at the outside of the thigh (more than
@@ -261,6 +263,21 @@ def _rest_point(ch: Character, G: NDArray[np.float64], P: NDArray[np.float64], j
     return P0[j] + rotate(mul(G0[j], conj(G[j])), p - P[j])
 
 
+def _ring_extent(body: BodyModel, h: float) -> tuple[float, float, float]:
+    """Half width, front and back extent [m] of the torso at relative height ``h`` (0 at
+    the pelvis ring, 1 at the upperArm joints), interpolated between the pelvis, waist,
+    chest and shoulder rings."""
+    p = body.params
+    hs = (0.0, 0.35, 0.70, 1.0)
+    rings = ("pelvis", "waist", "chest", "shoulder")
+
+    def at(suffix: str, scale: float) -> float:
+        vals = [scale * float(getattr(p, r + suffix) or 0.0) for r in rings]
+        return max(float(np.interp(h, hs, vals)), 1e-3)
+
+    return at("_width", 0.5), at("_front", 1.0), at("_back", 1.0)
+
+
 def classify(ch: Character, posed: PosedModel, p: NDArray[np.float64], hand: str,
              near: float) -> _Place:
     """The place of the palm point p (3,) of ``hand`` on the posed body (module docstring);
@@ -301,15 +318,18 @@ def classify(ch: Character, posed: PosedModel, p: NDArray[np.float64], hand: str
         h = float((q - bottom) @ up) / span
         v = q - bottom - h * span * up
         x, z = float(v @ lat), float(v @ fwd)
+        # in the ring's own proportions (an ellipse), so the sectors do not depend on depth
+        w, f, bk = _ring_extent(body, h)
+        x, z = x / w, z / (f if z > 0.0 else bk)
         nv = math.hypot(x, z) or 1.0
         if h > 1.0:
             return _Place(None, "on the neck or shoulders", j, gap)
-        if z > 0.5 * nv:
+        if z > 0.87 * nv:
             return _Place("chest" if h >= 0.55 else "belly", "", j, gap)
-        if z < -0.5 * nv:
+        if z < -0.87 * nv:
             return (_Place("lower back", "", j, gap) if h < 0.6
                     else _Place(None, "on the upper back", j, gap))
-        if h < 0.5:
+        if h < 0.6:
             return _Place("left hip" if x > 0.0 else "right hip", "", j, gap)
         return _Place(None, "on the side of the chest", j, gap)
     region = int(body.cap_region[c])
