@@ -25,6 +25,7 @@ from egonorm_core.retarget import Retargeter, RetargeterGroup
 from egonorm_core.skeleton import Motion
 
 from . import calibration as calib
+from .body_file import BodyFileError, apply_body_file
 from .broadcast import Hub, start_server
 from .characters import load_character, performer_from_clip
 from .config import (
@@ -112,6 +113,11 @@ class App:
         clip = read_bvh(p.skeleton)
         self._clips[p.name] = clip
         base = performer_from_clip(clip, p.units, p.calibration_frame, name=p.name)
+        if p.body is not None:
+            try:
+                base = apply_body_file(base, p.body)
+            except BodyFileError as e:
+                raise ConfigError(f"performer {p.name}: body: {e}") from None
         self._base[p.name] = base
         return base
 

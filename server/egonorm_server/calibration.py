@@ -120,7 +120,8 @@ def save_calibration(path: Path, performer: str, frame: CalibrationFrame) -> Non
 
 def calibrated(base: Character, frame: CalibrationFrame) -> Character:
     """``base`` with ``frame`` as its calibration (rest) pose: the same skeleton, humanoid
-    map, units and rotation orders; the body model is derived again from the new pose.
+    map, units, rotation orders and body overrides (a fitted performer body stays); the
+    body model is derived again from the new pose.
 
     Raises:
         ValueError: the frame's joints are not the character's.
@@ -131,7 +132,8 @@ def calibrated(base: Character, frame: CalibrationFrame) -> Character:
                          f"({len(frame.joints)} vs {sk.num_joints})")
     motion = Motion(sk, frame.rotations[None].copy(), frame.translations[None].copy(), 1.0)
     return character_from_motion(base.name, motion, base.unit_scale, 0,
-                                 base.humanoid.names(sk), None, base.rotation_orders,
+                                 base.humanoid.names(sk), base.body.overrides,
+                                 base.rotation_orders,
                                  base.description)
 
 

@@ -11,6 +11,7 @@ from egonorm_core.bvh import clip_to_motion, motion_to_clip, read_bvh, write_bvh
 from egonorm_core.methods import DEFAULT_METHOD, METHODS
 from egonorm_core.retarget import Retargeter
 
+from .body_file import apply_body_file
 from .characters import load_character, performer_from_clip
 from .errors import UserError
 from .progress import Progress
@@ -34,6 +35,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--calibration-frame", type=int, default=None, metavar="N",
                    help="frame of SRC holding the calibration (T-)pose "
                         "(default: frame 0 when it is a T-pose, else the OFFSET pose)")
+    p.add_argument("--performer-body", type=Path, default=None, metavar="BODY.toml",
+                   help="the performer's fitted body (egonorm calibrate-body); its skeleton "
+                        "must be SRC's")
     p.add_argument("--quiet", "-q", action="store_true", help="no progress output")
 
 
@@ -46,6 +50,8 @@ def run(args: argparse.Namespace) -> int:
     motion, _scale, reason = clip_to_motion(clip, args.units)
     performer = performer_from_clip(clip, args.units, args.calibration_frame,
                                     name=src_path.stem)
+    if args.performer_body is not None:
+        performer = apply_body_file(performer, args.performer_body)
     target = load_character(args.target, units=args.target_units)
     t0 = time.perf_counter()
     rt = Retargeter(performer, target, args.method)

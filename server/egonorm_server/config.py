@@ -4,7 +4,8 @@ Everything the server reads from its configuration file is decided here; every e
 :class:`~egonorm_server.errors.ConfigError` naming the file, the key path (``avatars[1].method``)
 and what was expected. Unknown keys are errors (a typo must not silently become a default).
 
-Paths (``skeleton``, ``source.file``, ``character`` when it names a file, ``outputs[].path``)
+Paths (``skeleton``, ``source.file``, ``body``, ``character`` when it names a file,
+``outputs[].path``)
 are relative to the directory of the configuration file. A value starting with ``package:``
 names a file inside an installed Python package instead, located with
 :mod:`importlib.resources`: ``package:egonorm_core/data/cmu_143_35_macarena.bvh`` is the demo
@@ -154,6 +155,8 @@ class PerformerConfig:
         units: units of ``skeleton``: ``"auto"``, ``"m"``, ``"cm"``, ``"mm"``, ``"inch"`` or
             metres per file unit.
         source: where the frames come from.
+        body: the performer's fitted body file (``egonorm calibrate-body``), None: the
+            body model derived from the skeleton.
     """
 
     name: str
@@ -161,6 +164,7 @@ class PerformerConfig:
     calibration_frame: int | str
     units: str | float
     source: SourceConfig
+    body: Path | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -332,8 +336,9 @@ def _performer(r: _Reader, base_dir: Path) -> PerformerConfig:
             isinstance(units, str) and units not in ("auto", "m", "cm", "mm", "inch")) or (
             not isinstance(units, str) and not (math.isfinite(units) and units > 0)):
         raise r.fail("units", "'auto', 'm', 'cm', 'mm', 'inch' or metres per file unit", units)
+    body = r.path("body", base_dir, resolve_path) if "body" in r.table else None
     return PerformerConfig(name, skeleton, cf, units if isinstance(units, str) else float(units),
-                           src)
+                           src, body)
 
 
 def _character_spec(value: str, base_dir: Path) -> str:
@@ -415,7 +420,7 @@ def parse_config(doc: Mapping[str, Any], where: str = "<config>",
     performers = []
     for i, t in enumerate(top.tables("performers")):
         r = _Reader(where, t, f"performers[{i}]",
-                    ("name", "skeleton", "calibration_frame", "units", "source"))
+                    ("name", "skeleton", "calibration_frame", "units", "source", "body"))
         performers.append(_performer(r, base))
     if not performers:
         raise ConfigError(f"{where}: performers: expected at least one [[performers]] table")
