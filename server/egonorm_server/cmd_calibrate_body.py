@@ -82,7 +82,7 @@ def _report(r: FitResult, dt: float) -> list[str]:
         lines.append(f"warning: the leg capsules still intersect on {r.leg_overlap_frames} "
                      "frames")
     if r.holds:
-        res = ", ".join(f"{h.place} ({h.hand}, {h.start * dt:.1f} s) {1000 * g:+.1f}"
+        res = "; ".join(f"{h.place} ({h.hand} hand at {h.start * dt:.1f} s) {1000 * g:+.1f}"
                         for h, g in zip(r.holds, r.residuals, strict=True))
         lines.append(f"residual per hold (mm): {res}")
         bad = [h for h, g in zip(r.holds, r.residuals, strict=True) if abs(g) > 0.005]
