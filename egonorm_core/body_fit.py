@@ -20,9 +20,13 @@ Pure computation, no I/O. Steps of :func:`fit_body`:
      (pelvis, waist or chest) narrows by the rest.
 
 3. Holds: Levenberg-Marquardt over the keys the holds' places may move (:data:`PLACE_KEYS`)
-   minimising ``sum(rho(gap_i) / 1 mm^2) + sum(((x_k - x0_k) / (prior_sigma x0_k))^2)``
-   (``rho`` the soft-L1 loss with scale ``robust_scale``), where ``gap_i``
-   is the hold's palm point's signed distance to its place's component minus the hand
+   minimising ``sum(rho(gap_t) / 1 mm^2) + sum(((x_k - x0_k) / (prior_sigma x0_k))^2)``
+   (``rho`` the soft-L1 loss with scale ``robust_scale``; ``gap_t`` the median over the
+   holds on one place, left and right sides together since the model is symmetric and
+   repeated holds are one touch; plus each torso ring's
+   depth / width ratio held near the typical one with ``aspect_sigma``), where each hold's
+   gap
+   is its palm point's signed distance to its place's component minus the hand
    radius (the palm's surface touching the body) and ``x0`` the parameters after step 2
    (so keys no hold constrains keep their value). Mesh places use the head+torso mesh;
    thighs the upper leg capsule; knees the nearer of the upper/lower leg capsules; forearms
@@ -69,11 +73,14 @@ FIT_KEYS: tuple[str, ...] = (
 _RINGS = ("pelvis", "waist", "chest", "shoulder")
 _RADII = ("head_radius", "upper_arm_radius", "lower_arm_radius", "upper_leg_radius",
           "lower_leg_radius")
-#: plausibility limits as fractions of the standing height
-MAX_HEAD_RADIUS = 0.12
-MAX_LIMB_RADIUS = 0.10
-MAX_WIDTH = 0.45
-MAX_EXTENT = 0.25
+#: plausible range of each fitted dimension for a human performer, as fractions of the
+#: standing height (typical values: head radius 0.057, limb radii 0.022-0.040, torso widths
+#: 0.17-0.22, front/back extents about 0.05); ring keys by their suffix
+LIMITS: dict[str, tuple[float, float]] = {
+    "head_radius": (0.03, 0.09), "upper_arm_radius": (0.006, 0.07),
+    "lower_arm_radius": (0.006, 0.07), "upper_leg_radius": (0.006, 0.07),
+    "lower_leg_radius": (0.006, 0.07), "width": (0.08, 0.32), "front": (0.015, 0.15),
+    "back": (0.015, 0.15)}
 _FLOOR = 1e-3            # metres: the solver never goes below (then refused as zero)
 _SIGMA_HOLD = 1e-3       # metres
 #: the parameters each place's holds may move (the rings around the touched height and side)
@@ -113,6 +120,8 @@ class FitSettings:
             fraction of its typical value.
         prior_sigma: relative spread of the typical values in the hold fit.
         robust_scale: hold gaps beyond this [m] weigh linearly, not quadratically.
+        aspect_sigma: spread of each torso ring's depth / width around the typical ratio
+            (keeps disagreeing holds from flattening a ring into a plank).
         max_iterations: Levenberg-Marquardt iterations.
         max_frames: frames sampled evenly for the arms-at-the-sides check.
     """
@@ -123,6 +132,7 @@ class FitSettings:
     min_radius_fraction: float = 0.3
     prior_sigma: float = 0.25
     robust_scale: float = 0.005
+    aspect_sigma: float = 0.15
     max_iterations: int = 40
     max_frames: int = 400
 
@@ -343,6 +353,15 @@ def hold_gaps(ch: Character, model: BodyModel, take: TakePose, holds: Sequence[H
     return out
 
 
+def _touch(place: str) -> str:
+    """The place without its side: the model's left and right share their parameters."""
+    return place.removeprefix("left ").removeprefix("right ")
+
+
+def _aspect(v: dict[str, float], ring: str) -> float:
+    return (v[ring + "_front"] + v[ring + "_back"]) / max(v[ring + "_width"], 1e-6)
+
+
 def _levenberg_marquardt(fn: Callable[[NDArray[np.float64]], NDArray[np.float64]],
                          x0: NDArray[np.float64], sigma: NDArray[np.float64],
                          iterations: int) -> NDArray[np.float64]:
@@ -379,37 +398,42 @@ def _levenberg_marquardt(fn: Callable[[NDArray[np.float64]], NDArray[np.float64]
     return x
 
 
-def check_plausible(ch: Character, model: BodyModel) -> None:
+def check_plausible(ch: Character, model: BodyModel, holds: Sequence[Hold] = ()) -> None:
     """Refuse absurd fitted dimensions of ``model`` (built on ``ch``'s calibration pose).
 
     Raises:
-        BodyFitError: a radius, width or extent that is zero or negative, a radius or width
-            beyond its fraction of the height (:data:`MAX_HEAD_RADIUS`,
-            :data:`MAX_LIMB_RADIUS`, :data:`MAX_WIDTH`, :data:`MAX_EXTENT`), or a torso
-            ring deeper than the torso is tall (the upperLeg to the upperArm joints).
+        BodyFitError: a radius, width or extent that is zero or negative, outside its
+            range as fractions of the height (:data:`LIMITS`), or a torso ring deeper than
+            the torso is tall (the upperLeg to the upperArm joints). The message names the
+            key and the places of the ``holds`` that moved it.
     """
     H = model.height
     p = model.params
+
+    def pulled(k: str) -> str:
+        places = sorted({h.place for h in holds if k in PLACE_KEYS[h.place]})
+        return f" (moved there by the holds on {', '.join(places)})" if places else ""
+
     for k in FIT_KEYS:
         x = float(getattr(p, k))
         if not x > _FLOOR * 1.0001:
             raise BodyFitError(f"fitted {k} is {100 * x:.1f} cm: zero or negative (a hold "
-                               "lies at or inside the body's axis); not used")
-    limits = {k: (MAX_HEAD_RADIUS if k == "head_radius" else MAX_LIMB_RADIUS) for k in _RADII}
-    limits |= {r + "_width": MAX_WIDTH for r in _RINGS}
-    limits |= {r + e: MAX_EXTENT for r in _RINGS for e in ("_front", "_back")}
-    for k, frac in limits.items():
+                               f"lies at or inside the body's axis){pulled(k)}; not used")
+    for k in FIT_KEYS:
+        lo, hi = LIMITS[k.split("_", 1)[1] if k.startswith(_RINGS) else k]
         x = float(getattr(p, k))
-        if x > frac * H:
-            raise BodyFitError(f"fitted {k} is {100 * x:.1f} cm, more than {frac:g} of the "
-                               f"height ({100 * H:.0f} cm); not used")
+        if not lo * H <= x <= hi * H:
+            side = f"less than {lo:g}" if x < lo * H else f"more than {hi:g}"
+            raise BodyFitError(f"fitted {k} is {100 * x:.1f} cm, {side} of the height "
+                               f"({100 * H:.0f} cm){pulled(k)}; not used")
     tall = torso_span(ch)
     for r in _RINGS:
         depth = float(getattr(p, r + "_front")) + float(getattr(p, r + "_back"))
         if depth > tall:
             raise BodyFitError(f"fitted torso is deeper than tall: {r}_front + {r}_back = "
                                f"{100 * depth:.1f} cm > {100 * tall:.1f} cm (hip joints to "
-                               "shoulder joints); not used")
+                               f"shoulder joints){pulled(r + '_front') or pulled(r + '_back')}"
+                               "; not used")
 
 
 def fit_body(ch: Character, take: TakePose, holds: Sequence[Hold] = (),
@@ -439,20 +463,29 @@ def fit_body(ch: Character, take: TakePose, holds: Sequence[Hold] = (),
     _arm_bounds(ch, take, v, typical, busy, s, notes, limits, progress)
     if holds:
         free = [k for k in FIT_KEYS if any(k in PLACE_KEYS[h.place] for h in holds)]
+        # repeated holds on one place are one touch, and the body is symmetric: the median
+        # gap of the holds on a place (left and right sides together) is one residual
+        keys = sorted({_touch(h.place) for h in holds})
+        groups = [np.array([i for i, h in enumerate(holds) if _touch(h.place) == k])
+                  for k in keys]
         x0 = np.array([v[k] for k in free])
         before = dict(v)
 
         def gaps(x: NDArray[np.float64]) -> NDArray[np.float64]:
+            vx = v | dict(zip(free, x.tolist(), strict=True))
+            aspect = [(_aspect(vx, r) - _aspect(typical, r)) / s.aspect_sigma * _SIGMA_HOLD
+                      for r in _RINGS]
             try:
-                model = _build(ch, v | dict(zip(free, x.tolist(), strict=True)))
+                model = _build(ch, vx)
             except (BodyParamsError, ValueError):
-                return np.full(len(holds), 1.0)
-            r = hold_gaps(ch, model, take, holds)
+                return np.full(len(groups) + len(aspect), 1.0)
+            g = hold_gaps(ch, model, take, holds)
+            r = np.array([np.median(g[idx]) for idx in groups])
             # soft-L1: quadratic within ``robust_scale``, linear beyond (disagreeing holds
             # must not drag the other parameters)
             c = s.robust_scale
-            return np.asarray(np.sign(r) * np.sqrt(2.0 * c * c * (np.sqrt(1.0 + (r / c) ** 2)
-                                                                  - 1.0)))
+            rho = np.sign(r) * np.sqrt(2.0 * c * c * (np.sqrt(1.0 + (r / c) ** 2) - 1.0))
+            return np.concatenate([rho, aspect])
 
         x = _levenberg_marquardt(gaps, x0, s.prior_sigma * x0, s.max_iterations)
         v = v | dict(zip(free, x.tolist(), strict=True))
@@ -461,7 +494,7 @@ def fit_body(ch: Character, take: TakePose, holds: Sequence[Hold] = (),
                 notes.append(f"{k} {100 * v[k]:.1f} cm from the holds exceeds the motion "
                              f"bound {100 * limit:.1f} cm: the holds win")
     model = _build(ch, v)
-    check_plausible(ch, model)
+    check_plausible(ch, model, holds)
     d = leg_axis_distances(ch, take)
     ru, rl = v["upper_leg_radius"], v["lower_leg_radius"]
     overlap = int(np.count_nonzero((d["upper"] < 2 * ru) | (d["lower"] < 2 * rl)

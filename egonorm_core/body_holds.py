@@ -96,7 +96,7 @@ class HoldSettings:
     speed_threshold: float = 0.08
     speed_window: float = 0.1
     min_duration: float = 0.5
-    near_distance: float = 0.06
+    near_distance: float = 0.05
     hands_apart: float = 0.03
 
     def __post_init__(self) -> None:

@@ -223,8 +223,8 @@ def test_absurd_fits_are_refused(protocol_take) -> None:
 def test_plausibility_limits() -> None:
     ch = typical_performer()
     check_plausible(ch, ch.body)
-    for params, match in ((BodyParams(head_radius=0.3), "head_radius .* more than 0.12"),
-                          (BodyParams(chest_front=0.3, chest_back=0.25), "deeper than tall"),
+    for params, match in ((BodyParams(head_radius=0.3), "head_radius .* more than 0.09"),
+                          (BodyParams(chest_front=0.26, chest_back=0.255), "deeper than tall"),
                           (BodyParams(lower_leg_radius=0.001), "lower_leg_radius .* zero")):
         G0, P0 = ch.rest_world()
         model = build_body_model(ch.skeleton, ch.humanoid, G0, P0, params)
