@@ -234,6 +234,8 @@ def _leg_bounds(ch: Character, take: TakePose, v: dict[str, float], typical: dic
                 s: FitSettings, notes: list[str], limits: dict[str, float]) -> None:
     d = {k: float(np.percentile(x, s.leg_percentile)) - s.margin
          for k, x in leg_axis_distances(ch, take).items()}
+    where = (f"closest of {take.num_frames} frames" if s.leg_percentile <= 0.0 else
+             f"{s.leg_percentile:g}th percentile of {take.num_frames} frames")
     ru, rl = v["upper_leg_radius"], v["lower_leg_radius"]
     ru2, rl2 = min(ru, 0.5 * d["upper"]), min(rl, 0.5 * d["lower"])
     limits["upper_leg_radius"] = min(0.5 * d["upper"], d["cross"] - rl2)
@@ -247,8 +249,7 @@ def _leg_bounds(ch: Character, take: TakePose, v: dict[str, float], typical: dic
         if new < old - 1e-6:
             v[key] = new
             notes.append(f"{key} {100 * old:.1f} -> {100 * new:.1f} cm: the leg axes pass "
-                         f"{100 * (d[what] + s.margin):.1f} cm apart ({what}; "
-                         f"{s.leg_percentile:g}th percentile of {take.num_frames} frames)")
+                         f"{100 * (d[what] + s.margin):.1f} cm apart ({what}; {where})")
 
 
 def torso_span(ch: Character) -> float:

@@ -27,7 +27,9 @@ that component's joint, in the body's own axes (``up``, ``lateral``, ``forward``
   ``left thigh`` / ``right thigh`` unless the palm is at the outside of the thigh (more than
   53 degrees outwards): that is a hand hanging at the side, not a touch;
 - a lower leg capsule: its knee within the first 30 % of its length (else the shin: none);
-- the other arm's lower arm: ``left forearm`` / ``right forearm`` (the arm touched).
+- the other arm's lower arm: ``left forearm`` / ``right forearm`` (the arm touched); the
+  other upper arm is not a place, and loses to the torso when that is at most 2 cm farther
+  (a hand on the chest beside the other arm).
 
 A still hand that is not a touch (at the side, on another place, near the other hand, or far
 from the body) is returned as a :class:`StillHand` with the reason.
@@ -74,6 +76,9 @@ PLACES: tuple[str, ...] = (
     "left forearm", "right forearm")
 HANDS: tuple[str, ...] = ("left", "right")
 _OWN_ARM = {"left": (LEFT_UPPER_ARM, LEFT_LOWER_ARM), "right": (RIGHT_UPPER_ARM, RIGHT_LOWER_ARM)}
+_OTHER_UPPER_ARM = (LEFT_UPPER_ARM, RIGHT_UPPER_ARM)
+#: the torso wins over the other upper arm when it is at most this much farther [m]
+_PREFER_TORSO = 0.02
 _LEG_SIDE = {LEFT_UPPER_LEG: "left", RIGHT_UPPER_LEG: "right",
              LEFT_LOWER_LEG: "left", RIGHT_LOWER_LEG: "right"}
 
@@ -294,6 +299,8 @@ def classify(ch: Character, posed: PosedModel, p: NDArray[np.float64], hand: str
         if d < best[0]:
             best = (d, c, t)
     d, c, t = best
+    if c >= 0 and int(body.cap_region[c]) in _OTHER_UPPER_ARM and d_mesh < d + _PREFER_TORSO:
+        d, c, t = d_mesh, -1, 0.0        # a hand on the chest beside the other upper arm
     gap = d - hr
     if gap > near:
         return _Place(None, f"not near the body ({100 * gap:.0f} cm from it)", -1, gap)
