@@ -20,12 +20,13 @@ from typing import Any
 from websockets.asyncio.server import Server
 
 from egonorm_core.bvh import BvhClip, clip_to_motion, read_bvh
-from egonorm_core.character import Character
+from egonorm_core.character import Character, with_body
 from egonorm_core.retarget import Retargeter, RetargeterGroup
 from egonorm_core.skeleton import Motion
 
 from . import calibration as calib
-from .body_file import BodyFileError, apply_body_file
+from .body_calibration import MAX_SECONDS, FrameRecorder, body_file_path, fit_recording
+from .body_file import BodyFileError, apply_body_file, write_body_file
 from .broadcast import Hub, start_server
 from .characters import load_character, performer_from_clip
 from .config import (
@@ -269,7 +270,8 @@ class App:
             if calib.write_token_file(path, self.control_token):
                 self.token_file = path
         self.routes = HttpRoutes(web_root=srv.web_root, metrics=self.metrics,
-                                 health=self.health, control=self.calibrate, host=srv.host,
+                                 health=self.health, control=self.calibrate,
+                                 control_body=self.calibrate_body, host=srv.host,
                                  ws_token=srv.token, control_token=self.control_token,
                                  control_loopback_only=loopback_only,
                                  allowed_origins=srv.allowed_origins)
@@ -351,6 +353,62 @@ class App:
         return {"performer": performer, "seq": cal.seq,
                 "saved": str(self.calibration_file) if self.calibration_file else None,
                 "avatars": [a for a, _ in rts]}
+
+    def _warm(self, performer: str, character: Character) -> list[tuple[str, Retargeter]]:
+        rts = self._retargeters(performer, character)
+        for _, rt in rts:
+            rt.warmup()
+        return rts
+
+    async def calibrate_body(self, performer: str, seconds: float) -> dict[str, Any]:
+        """Record ``seconds`` of the performer, fit its body model from the touches in them
+        (docs/calibration.md) and use it from the next frame on; the body file is saved
+        beside the configuration (:func:`~egonorm_server.body_calibration.body_file_path`).
+
+        Raises:
+            KeyError: no such performer. LookupError: no frames arrived. ValueError: a bad
+            duration, no detectable holds, or an absurd fit (the message says which).
+        """
+        assert self.pipeline is not None
+        rt = self.pipeline.performers.get(performer)
+        if rt is None:
+            raise KeyError(f"no performer {performer!r}; performers are: "
+                           f"{', '.join(self.pipeline.performers)}")
+        if not 0.0 < seconds <= MAX_SECONDS:
+            raise ValueError(f"seconds: expected a duration in (0, {MAX_SECONDS:g}], "
+                             f"got {seconds:g}")
+        async with self._calib_lock:
+            rec = FrameRecorder(performer_stream(performer))
+            self.pipeline.sinks.append(rec)
+            try:
+                await self.sleep(seconds)
+            finally:
+                self.pipeline.sinks.remove(rec)
+            clip = self._clips.get(performer)
+            motion = rec.motion(rt.character, clip.frame_time if clip is not None else 1 / 60)
+            live = await asyncio.to_thread(fit_recording, rt.character, motion)
+            rts = await asyncio.to_thread(self._warm, performer, live.character)
+            rt.replace(live.character, rts)
+            self._base[performer] = with_body(self._base[performer], live.result.params)
+            self._hello({n: (live.character if n == performer else r.character)
+                         for n, r in self.pipeline.performers.items()}, resend=True)
+            r = live.result
+            saved = None
+            if self.config.path is not None:
+                path = body_file_path(self.config.path, performer)
+                holds = [{"hand": h.hand, "place": h.place, "seconds": round(h.duration, 2),
+                          "residual_mm": round(float(1000 * g), 2)}
+                         for h, g in zip(r.holds, r.residuals, strict=True)]
+                await asyncio.to_thread(write_body_file, path, r.params,
+                                        live.character.skeleton.names,
+                                        f"live recording of {performer}", holds,
+                                        f"performer body of {performer}, fitted live; metres")
+                saved = str(path)
+        log.info("performer %s: body fitted live (%s)", performer, live.summary)
+        return {"performer": performer, "frames": motion.num_frames, "holds": live.summary,
+                "residuals_mm": [round(float(1000 * g), 2) for g in r.residuals],
+                "body": {k: round(v, 6) for k, v in r.values.items()}, "saved": saved,
+                "notes": list(r.notes)}
 
     def health(self) -> dict[str, Any]:
         """The ``/healthz`` body."""

@@ -1,8 +1,10 @@
-"""``egonorm calibrate --performer NAME``: make the performer's current pose its calibration.
+"""``egonorm calibrate --performer NAME``: make the performer's current pose its calibration;
+with ``--body SECONDS``: record that long and fit the performer's body from the touches.
 
-Sends ``POST /control/calibrate?performer=NAME`` with ``Authorization: Bearer <token>`` to a
-running server. The token is ``--token``, else ``$EGONORM_TOKEN``, else the per-run token
-file the server wrote beside its configuration (``--config``; loopback servers only).
+Sends ``POST /control/calibrate?performer=NAME`` (with ``--body``:
+``/control/calibrate-body?performer=NAME&seconds=S``) with ``Authorization: Bearer <token>``
+to a running server. The token is ``--token``, else ``$EGONORM_TOKEN``, else the per-run
+token file the server wrote beside its configuration (``--config``; loopback servers only).
 """
 
 from __future__ import annotations
@@ -32,7 +34,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                                                   "the server's token file)")
     p.add_argument("--config", "-c", type=Path, default=default_config_path(),
                    help="the server's configuration, to find its token file")
-    p.add_argument("--timeout", type=float, default=30.0, help="seconds to wait")
+    p.add_argument("--timeout", type=float, default=30.0,
+                   help="seconds to wait (with --body: on top of the recording)")
+    p.add_argument("--body", type=float, default=None, metavar="SECONDS",
+                   help="record SECONDS of the performer touching their body and fit its "
+                        "body model (docs/calibration.md) instead of re-capturing the pose")
 
 
 def find_token(args: argparse.Namespace) -> str:
@@ -48,12 +54,21 @@ def find_token(args: argparse.Namespace) -> str:
 def run(args: argparse.Namespace) -> int:
     """Send the request; prints the server's answer."""
     token = find_token(args)
-    query = urllib.parse.urlencode({"performer": args.performer})
-    url = f"{args.url.rstrip('/')}/control/calibrate?{query}"
+    fields: dict[str, str] = {"performer": args.performer}
+    route, timeout = "calibrate", args.timeout
+    if args.body is not None:
+        if not args.body > 0:
+            raise UserError(f"--body: expected a positive number of seconds, got {args.body:g}")
+        fields["seconds"] = f"{args.body:g}"
+        route, timeout = "calibrate-body", args.timeout + args.body
+        print(f"recording performer {args.performer} for {args.body:g} s: touch and hold "
+              "(docs/calibration.md)")
+    query = urllib.parse.urlencode(fields)
+    url = f"{args.url.rstrip('/')}/control/{route}?{query}"
     req = urllib.request.Request(url, data=b"", method="POST",
                                  headers={"Authorization": f"Bearer {token}"})
     try:
-        with urllib.request.urlopen(req, timeout=args.timeout) as resp:  # noqa: S310
+        with urllib.request.urlopen(req, timeout=timeout) as resp:  # noqa: S310
             body = json.loads(resp.read().decode() or "{}")
     except urllib.error.HTTPError as e:
         text = e.read().decode(errors="replace").strip()
@@ -64,6 +79,14 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"{url}: HTTP {e.code}: {text}") from None
     except (urllib.error.URLError, OSError) as e:
         raise UserError(f"{url}: cannot reach the server ({getattr(e, 'reason', e)})") from None
+    if args.body is not None:
+        print(f"performer {body.get('performer')}: {body.get('holds')} in "
+              f"{body.get('frames')} frames; residuals (mm) {body.get('residuals_mm')}")
+        for note in body.get("notes", []):
+            print(f"motion: {note}")
+        print("fitted body (m): " + ", ".join(f"{k} {v:g}" for k, v in body["body"].items())
+              + (f"; saved to {body['saved']}" if body.get("saved") else ""))
+        return 0
     print(f"calibrated performer {body.get('performer')} from frame {body.get('seq')}"
           + (f"; saved to {body['saved']}" if body.get("saved") else ""))
     return 0

@@ -10,6 +10,10 @@ Routes:
   figures are not shown to the network.
 - ``POST /control/calibrate?performer=NAME`` with ``Authorization: Bearer <token>``:
   re-capture that performer's calibration pose from its current frame (see app).
+- ``POST /control/calibrate-body?performer=NAME&seconds=S`` (same token): record S seconds
+  of the performer and fit its body model from the touches in them (docs/calibration.md);
+  answers when the fit is in use (200), 409 when the recording had no holds or the fit was
+  refused.
 - ``GET /``, ``GET /<file>``: the viewer from ``web_root`` (``/`` is ``index.html``);
   ``/node_modules/three/...`` is served from ``web_root/node_modules/three`` so the viewer
   works offline; other ``node_modules`` paths, dot-files, ``..``, NUL, backslashes and
@@ -60,6 +64,7 @@ CONTENT_TYPES: dict[str, str] = {
 MAX_STATIC_BYTES = 32 * 2**20
 
 Control = Callable[[str], Awaitable[dict[str, Any]]]
+ControlBody = Callable[[str, float], Awaitable[dict[str, Any]]]
 
 
 def response(status: int, body: bytes | str, content_type: str = "text/plain; charset=utf-8",
@@ -125,6 +130,8 @@ class HttpRoutes:
         health: returns the ``/healthz`` JSON body.
         control: ``await control(performer)`` recalibrates (KeyError: unknown performer,
             LookupError / ValueError: not possible now, with a message).
+        control_body: ``await control_body(performer, seconds)`` records and fits the
+            performer's body (same errors); None: the route answers 400.
         host: the bind host.
         ws_token: token WebSocket clients must present (None: none needed).
         control_token: token the control endpoint needs.
@@ -135,11 +142,13 @@ class HttpRoutes:
     def __init__(self, *, web_root: Path, metrics: Metrics,
                  health: Callable[[], dict[str, Any]], control: Control, host: str,
                  ws_token: str | None, control_token: str, control_loopback_only: bool,
-                 allowed_origins: tuple[str, ...] = ()) -> None:
+                 allowed_origins: tuple[str, ...] = (),
+                 control_body: ControlBody | None = None) -> None:
         self.web_root = web_root
         self.metrics = metrics
         self.health = health
         self.control = control
+        self.control_body = control_body
         self.host = host
         self.ws_token = ws_token
         self.control_token = control_token
@@ -195,10 +204,11 @@ class HttpRoutes:
                 if not token_ok(given, self.ws_token):
                     return self._reject("token", 401, "token required")
             return None
-        if path == "/control/calibrate":
+        if path in ("/control/calibrate", "/control/calibrate-body"):
             if method != "POST":
                 return response(405, "use POST\n", extra=(("Allow", "POST"),))
-            return await self._calibrate(connection, request, query)
+            return await self._calibrate(connection, request, query,
+                                         body=path.endswith("-body"))
         if method != "GET":
             return response(405, "method not allowed\n", extra=(("Allow", "GET"),))
         if path in ("/healthz", "/metrics"):
@@ -224,7 +234,7 @@ class HttpRoutes:
         return response(200, data, ctype)
 
     async def _calibrate(self, connection: ServerConnection, request: Request,
-                         query: dict[str, list[str]]) -> Response:
+                         query: dict[str, list[str]], body: bool = False) -> Response:
         peer = connection.remote_address
         if self.control_loopback_only and not (peer and is_loopback(str(peer[0]))):
             return self._reject("control_peer", 403, "control requests only from loopback")
@@ -234,12 +244,26 @@ class HttpRoutes:
         if len(names) != 1 or not names[0]:
             return json_response(400, {"error": "expected ?performer=NAME"})
         try:
-            result = await self.control(names[0])
+            if body:
+                seconds = _seconds(query)
+                if seconds is None or self.control_body is None:
+                    return json_response(400, {"error": "expected ?performer=NAME&seconds=S"})
+                result = await self.control_body(names[0], seconds)
+            else:
+                result = await self.control(names[0])
         except KeyError as e:
             return json_response(404, {"error": str(e.args[0]) if e.args else str(e)})
         except (LookupError, ValueError) as e:
             return json_response(409, {"error": str(e)})
         return json_response(200, result)
+
+
+def _seconds(query: dict[str, list[str]]) -> float | None:
+    values = query.get("seconds", [])
+    try:
+        return float(values[0]) if len(values) == 1 else None
+    except ValueError:
+        return None
 
 
 def _read_capped(path: Path) -> bytes:

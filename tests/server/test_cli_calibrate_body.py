@@ -184,3 +184,65 @@ def test_body_params_from_the_file_build_a_performer(calibrated: tuple[Path, Pat
     assert isinstance(params, BodyParams)
     ch = known_performer(params)
     assert ch.body.params.head_radius == pytest.approx(params.head_radius)
+
+
+def test_live_endpoint_records_and_fits_the_body(tmp_path: Path, capsys) -> None:
+    """A replayed calibration take (real sockets on 127.0.0.1): ``egonorm calibrate --body``
+    asks the endpoint to record it; the server finds the touches, fits the body and uses it,
+    and saves the body file beside the config. A recording too short to hold a touch
+    answers 409 saying what was looked for."""
+    import asyncio
+    import dataclasses
+    import json
+
+    from live_helpers import http
+
+    b = TakeBuilder(known_performer(), seed=4)
+    b.hold(b.neutral, 1.5, noise_deg=0.3)
+    b.touch("right", "chest", seconds=2.0)
+    b.touch("left", "belly", seconds=2.0)
+    take = tmp_path / "take.bvh"
+    take.write_text(write_bvh(motion_to_clip(b.motion())), encoding="utf-8")
+    duration = b.motion().num_frames * b.motion().frame_time       # 8.5 s, replayed 2x
+    doc = {"server": {"port": 0},
+           "performers": [{"name": "p", "units": "m",
+                           "source": {"type": "replay", "file": "take.bvh", "rate": 2.0,
+                                      "loop": True}}],
+           "avatars": [{"name": "a", "character": "child", "method": "copy"}]}
+    cfg = parse_config(doc, str(tmp_path / "live.toml"), tmp_path, env={})
+    cfg = dataclasses.replace(cfg, path=tmp_path / "live.toml")
+
+    async def inner() -> tuple[int, int, dict, float]:
+        app = App(cfg)
+        await app.start()
+        try:
+            auth = {"Authorization": f"Bearer {app.control_token}"}
+            seconds = duration / 2.0 - 0.3          # one loop, from its lead-in on
+            status = await asyncio.to_thread(main, [
+                "calibrate", "--performer", "p", "--url", f"http://127.0.0.1:{app.port}",
+                "--token", app.control_token, "--body", f"{seconds:g}"])
+            assert app.pipeline is not None
+            await asyncio.sleep(0.2)                # the next frames use the new body
+            chest = app.pipeline.performers["p"].character.body.params.chest_front
+            again = await http(app.port, "POST",
+                               "/control/calibrate-body?performer=p&seconds=0.3", auth)
+            bad = await http(app.port, "POST", "/control/calibrate-body?performer=p", auth)
+            assert bad.status == 400
+        finally:
+            await app.stop()
+        return status, again.status, json.loads(again.body), float(chest or 0.0)
+
+    status, status2, body2, chest = asyncio.run(asyncio.wait_for(inner(), 60))
+    out = capsys.readouterr().out
+    assert status == 0, out
+    assert ("performer p: found 2 holds: chest (right hand, 1.0 s), belly (left hand, "
+            "1.0 s)") in out
+    residuals = out.split("residuals (mm) [", 1)[1].split("]", 1)[0].split(", ")
+    assert max(abs(float(x)) for x in residuals) < 5.0
+    assert chest == pytest.approx(KNOWN.chest_front, abs=0.003)
+    path = Path(out.split("saved to ", 1)[1].split()[0])
+    saved = read_body_file(path)
+    assert path.parent == tmp_path and path.name == "live.toml.p.body.toml"
+    assert saved.params.waist_front == pytest.approx(KNOWN.waist_front, abs=0.003)
+    assert status2 == 409 and "no detectable holds" in body2["error"]
+    assert "looked for a hand still" in body2["error"]
