@@ -5,32 +5,19 @@ Pure computation, no I/O. Steps of :func:`fit_body`:
 
 1. Start from the current model's resolved parameters (typical human proportions of the
    skeleton where nothing else is known).
-2. Motion bounds (also the whole fit when there are no holds):
-
-   - legs: on every frame the distance between the leg capsule axes (left/right upper legs,
-     lower legs, and each upper against the other lower); its ``leg_percentile`` over the
-     frames, less ``margin``, bounds the sum of the two radii (so the legs do not intersect
-     where they pass in a walk). Radii only shrink, at most to ``min_radius_fraction`` of
-     the typical value;
-   - arms at the sides (frames where an arm hangs within 30 degrees of the torso's down
-     axis with the elbow bent less than 25 degrees, the hand not holding anything): the
-     clearance of the arm axes (the outer half of the upper arm, the forearm) from the
-     torso mesh, at ``arm_percentile`` over those frames less ``margin``, bounds the arm
-     radii; where even the smallest allowed radius intersects, the nearest torso ring
-     (pelvis, waist or chest) narrows by the rest.
-
+2. Motion bounds (:mod:`egonorm_core.body_bounds`; the whole fit when there are no holds):
+   the leg radii so the legs stay apart where they pass, the arm radii (or the torso) so
+   the arms hanging at the sides stay clear of the torso.
 3. Holds: Levenberg-Marquardt over the keys the holds' places may move (:data:`PLACE_KEYS`)
    minimising ``sum(rho(gap_t) / 1 mm^2) + sum(((x_k - x0_k) / (prior_sigma x0_k))^2)``
-   (``rho`` the soft-L1 loss with scale ``robust_scale``; ``gap_t`` the median over the
-   holds on one place, left and right sides together since the model is symmetric and
-   repeated holds are one touch; plus each torso ring's
-   depth / width ratio held near the typical one with ``aspect_sigma``), where each hold's
-   gap
-   is its palm point's signed distance to its place's component minus the hand
-   radius (the palm's surface touching the body) and ``x0`` the parameters after step 2
-   (so keys no hold constrains keep their value). Mesh places use the head+torso mesh;
-   thighs the upper leg capsule; knees the nearer of the upper/lower leg capsules; forearms
-   the lower arm capsule.
+   plus each torso ring's depth / width ratio held near the typical one (``aspect_sigma``).
+   ``rho`` is the soft-L1 loss with scale ``robust_scale``; ``gap_t`` the median gap of the
+   holds on one place, left and right sides together (the model is symmetric, and repeated
+   holds are one touch); a hold's gap is its palm point's signed distance to its place's
+   component minus the hand radius (the palm's surface touching the body); ``x0`` the
+   parameters after step 2 (keys no hold constrains keep their value). Mesh places use the
+   head+torso mesh; thighs the upper leg capsule; knees the nearer of the upper/lower leg
+   capsules; forearms the lower arm capsule.
 4. Refuse absurd results (:func:`check_plausible`).
 
 The head blob's top is fixed at the skeleton's head top, so a ``head top`` hold is checked
@@ -39,7 +26,6 @@ rather than fitted; its residual is reported like the others.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -56,9 +42,9 @@ from .body import (
     BodyModel,
     BodyParams,
     BodyParamsError,
-    body_world,
     build_body_model,
 )
+from .body_bounds import BoundSettings, arm_bounds, leg_axis_distances, leg_bounds, torso_span
 from .body_holds import Hold, PosedModel, TakePose
 from .character import Character
 from .geometry import triangle_neighbors
@@ -113,28 +99,19 @@ class FitSettings:
     """Settings of :func:`fit_body` (see the module docstring).
 
     Attributes:
-        leg_percentile: percentile of the frames' leg-axis distances bounding the leg radii.
-        arm_percentile: percentile of the arms-at-the-sides clearances bounding the arms.
-        margin: kept between capsules that pass each other [m].
-        min_radius_fraction: motion bounds never shrink a radius or ring width below this
-            fraction of its typical value.
+        bounds: the motion bounds' settings (:class:`~egonorm_core.body_bounds.BoundSettings`).
         prior_sigma: relative spread of the typical values in the hold fit.
         robust_scale: hold gaps beyond this [m] weigh linearly, not quadratically.
         aspect_sigma: spread of each torso ring's depth / width around the typical ratio
             (keeps disagreeing holds from flattening a ring into a plank).
         max_iterations: Levenberg-Marquardt iterations.
-        max_frames: frames sampled evenly for the arms-at-the-sides check.
     """
 
-    leg_percentile: float = 0.0
-    arm_percentile: float = 5.0
-    margin: float = 0.003
-    min_radius_fraction: float = 0.3
+    bounds: BoundSettings = field(default_factory=BoundSettings)
     prior_sigma: float = 0.25
     robust_scale: float = 0.005
     aspect_sigma: float = 0.15
     max_iterations: int = 40
-    max_frames: int = 400
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -161,63 +138,6 @@ class FitResult:
     values: dict[str, float] = field(default_factory=dict)
 
 
-# ------------------------------------------------------------------------------ geometry
-
-def segment_distances(p0: NDArray[np.float64], p1: NDArray[np.float64],
-                      q0: NDArray[np.float64], q1: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Distance (N,) between segments p0->p1 and q0->q1, each (N, 3) [m] (closest points
-    of two clamped segments)."""
-    d1, d2, r = p1 - p0, q1 - q0, p0 - q0
-    a = np.einsum("ij,ij->i", d1, d1)
-    e = np.einsum("ij,ij->i", d2, d2)
-    f = np.einsum("ij,ij->i", d2, r)
-    c = np.einsum("ij,ij->i", d1, r)
-    b = np.einsum("ij,ij->i", d1, d2)
-    a_s, e_s = np.maximum(a, 1e-18), np.maximum(e, 1e-18)
-    den = a * e - b * b
-    s = np.where(den > 1e-18, np.clip((b * f - c * e) / np.maximum(den, 1e-18), 0.0, 1.0), 0.0)
-    t = (b * s + f) / e_s
-    s = np.where(t < 0.0, np.clip(-c / a_s, 0.0, 1.0),
-                 np.where(t > 1.0, np.clip((b - c) / a_s, 0.0, 1.0), s))
-    t = np.clip(t, 0.0, 1.0)
-    gap = p0 + s[:, None] * d1 - (q0 + t[:, None] * d2)
-    return np.asarray(np.linalg.norm(gap, axis=1))
-
-
-def leg_axis_distances(ch: Character, take: TakePose) -> dict[str, NDArray[np.float64]]:
-    """Per-frame distances (F,) [m] between the leg capsule axes: ``upper`` (left upper vs
-    right upper leg), ``lower`` (lower vs lower) and ``cross`` (an upper leg against the
-    other lower leg, the smaller of the two)."""
-    h = ch.humanoid
-    P = take.P
-    seg = {s: (P[:, h.index(s + "UpperLeg")], P[:, h.index(s + "LowerLeg")],
-               P[:, h.index(s + "Foot")]) for s in ("left", "right")}
-    (lu, lk, lf), (ru, rk, rf) = seg["left"], seg["right"]
-    return {"upper": segment_distances(lu, lk, ru, rk),
-            "lower": segment_distances(lk, lf, rk, rf),
-            "cross": np.minimum(segment_distances(lu, lk, rk, rf),
-                                segment_distances(lk, lf, ru, rk))}
-
-
-def _unit_rows(v: NDArray[np.float64]) -> NDArray[np.float64]:
-    return np.asarray(v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12))
-
-
-def arms_at_sides(ch: Character, take: TakePose, side: str) -> NDArray[np.bool_]:
-    """(F,) frames where the ``side`` arm hangs (module docstring)."""
-    h = ch.humanoid
-    P = take.P
-    bottom = 0.5 * (P[:, h.index("leftUpperLeg")] + P[:, h.index("rightUpperLeg")])
-    top = 0.5 * (P[:, h.index("leftUpperArm")] + P[:, h.index("rightUpperArm")])
-    down = _unit_rows(bottom - top)
-    ua, la, hd = (P[:, h.index(side + n)] for n in ("UpperArm", "LowerArm", "Hand"))
-    arm = _unit_rows(hd - ua)
-    u1, u2 = _unit_rows(la - ua), _unit_rows(hd - la)
-    hang = np.einsum("ij,ij->i", arm, down) > math.cos(math.radians(30.0))
-    straight = np.einsum("ij,ij->i", u1, u2) > math.cos(math.radians(25.0))
-    return np.asarray(hang & straight)
-
-
 # ------------------------------------------------------------------------------ fitting
 
 def _values(model: BodyModel) -> dict[str, float]:
@@ -228,108 +148,6 @@ def _build(ch: Character, values: dict[str, float]) -> BodyModel:
     G0, P0 = ch.rest_world()
     params = ch.body.overrides.merged(BodyParams(**values))
     return build_body_model(ch.skeleton, ch.humanoid, G0, P0, params)
-
-
-def _leg_bounds(ch: Character, take: TakePose, v: dict[str, float], typical: dict[str, float],
-                s: FitSettings, notes: list[str], limits: dict[str, float]) -> None:
-    d = {k: float(np.percentile(x, s.leg_percentile)) - s.margin
-         for k, x in leg_axis_distances(ch, take).items()}
-    where = (f"closest of {take.num_frames} frames" if s.leg_percentile <= 0.0 else
-             f"{s.leg_percentile:g}th percentile of {take.num_frames} frames")
-    ru, rl = v["upper_leg_radius"], v["lower_leg_radius"]
-    ru2, rl2 = min(ru, 0.5 * d["upper"]), min(rl, 0.5 * d["lower"])
-    limits["upper_leg_radius"] = min(0.5 * d["upper"], d["cross"] - rl2)
-    limits["lower_leg_radius"] = min(0.5 * d["lower"], d["cross"] - ru2)
-    if ru2 + rl2 > d["cross"]:
-        k = max(d["cross"], 0.0) / (ru2 + rl2)
-        ru2, rl2 = ru2 * k, rl2 * k
-    for key, old, new, what in (("upper_leg_radius", ru, ru2, "upper"),
-                                ("lower_leg_radius", rl, rl2, "lower")):
-        new = max(new, s.min_radius_fraction * typical[key])
-        if new < old - 1e-6:
-            v[key] = new
-            notes.append(f"{key} {100 * old:.1f} -> {100 * new:.1f} cm: the leg axes pass "
-                         f"{100 * (d[what] + s.margin):.1f} cm apart ({what}; {where})")
-
-
-def torso_span(ch: Character) -> float:
-    """Height [m] from the upperLeg joints' mid-point to the upperArm joints' mid-point along
-    the body's up axis in the calibration pose (the ``S`` of the body model's ring table)."""
-    _, P0 = ch.rest_world()
-    h = ch.humanoid
-    bottom = 0.5 * (P0[h.index("leftUpperLeg")] + P0[h.index("rightUpperLeg")])
-    top = 0.5 * (P0[h.index("leftUpperArm")] + P0[h.index("rightUpperArm")])
-    return max(float((top - bottom) @ ch.body.up), 1e-6)
-
-
-def _arm_clearance(ch: Character, body: BodyModel, take: TakePose, frames: NDArray[np.int_],
-                   side: str) -> tuple[NDArray[np.float64], NDArray[np.float64],
-                                       NDArray[np.float64]]:
-    """Per frame: the torso clearance (signed distance) of the outer upper arm axis and of
-    the forearm axis [m], and the calibration-pose height (above the upperLeg joints'
-    mid-point, metres) of the torso triangle nearest to the arm."""
-    h = ch.humanoid
-    ua, la, hd = (h.index(side + n) for n in ("UpperArm", "LowerArm", "Hand"))
-    nbr = triangle_neighbors(body.tris)
-    G0, P0 = ch.rest_world()
-    verts0 = body_world(body, G0, P0)
-    bottom0 = 0.5 * (P0[h.index("leftUpperLeg")] + P0[h.index("rightUpperLeg")])
-    cu, cl, hh = (np.empty(len(frames)) for _ in range(3))
-    for i, f in enumerate(frames):
-        posed = PosedModel(body, take.G[f], take.P[f], nbr)
-        P = take.P[f]
-        up_best = lo_best = best = np.inf
-        for k, t in enumerate((0.5, 0.75, 1.0, 0.25, 0.5, 0.75, 1.0)):
-            p = P[ua] + t * (P[la] - P[ua]) if k < 3 else P[la] + t * (P[hd] - P[la])
-            d, tri = posed.mesh(p)
-            if k < 3:
-                up_best = min(up_best, d)
-            else:
-                lo_best = min(lo_best, d)
-            if d < best:
-                best = d
-                hh[i] = float((verts0[body.tris[tri, 0]] - bottom0) @ body.up)
-        cu[i], cl[i] = up_best, lo_best
-    return cu, cl, hh
-
-
-def _arm_bounds(ch: Character, take: TakePose, v: dict[str, float],
-                typical: dict[str, float], busy: dict[str, NDArray[np.bool_]],
-                s: FitSettings, notes: list[str], limits: dict[str, float],
-                progress: Progress | None) -> None:
-    body = _build(ch, v)
-    span = torso_span(ch)
-    for n_side, side in enumerate(("left", "right")):
-        if progress is not None:
-            progress(n_side, 2)
-        frames = np.flatnonzero(arms_at_sides(ch, take, side) & ~busy[side])
-        if len(frames) == 0:
-            continue
-        if len(frames) > s.max_frames:
-            frames = frames[np.linspace(0, len(frames) - 1, s.max_frames).astype(int)]
-        cu, cl, hh = _arm_clearance(ch, body, take, frames, side)
-        for key, c in (("upper_arm_radius", cu), ("lower_arm_radius", cl)):
-            clear = float(np.percentile(c, s.arm_percentile)) - s.margin
-            old = v[key]
-            floor = s.min_radius_fraction * typical[key]
-            limits[key] = min(limits.get(key, np.inf), clear)
-            if clear < old:
-                v[key] = max(clear, floor)
-                notes.append(f"{key} {100 * old:.1f} -> {100 * v[key]:.1f} cm: the {side} "
-                             f"arm hangs {100 * (clear + s.margin):.1f} cm from the torso "
-                             f"({len(frames)} frames with the arm at the side)")
-            if clear < floor:
-                ring_h = np.array([0.0, 0.35, 0.70]) * span
-                ring = ("pelvis", "waist", "chest")[
-                    int(np.argmin(np.abs(ring_h - float(np.median(hh)))))]
-                key_w = ring + "_width"
-                w_old = v[key_w]
-                v[key_w] = max(w_old - 2.0 * (floor - clear),
-                               s.min_radius_fraction * typical[key_w])
-                notes.append(f"{key_w} {100 * w_old:.1f} -> {100 * v[key_w]:.1f} cm: the "
-                             f"{side} arm at the side would still enter the torso")
-    if progress is not None:
-        progress(2, 2)
 
 
 def hold_gaps(ch: Character, model: BodyModel, take: TakePose, holds: Sequence[Hold]
@@ -457,11 +275,11 @@ def fit_body(ch: Character, take: TakePose, holds: Sequence[Hold] = (),
     v = dict(typical)
     notes: list[str] = []
     limits: dict[str, float] = {}
-    _leg_bounds(ch, take, v, typical, s, notes, limits)
+    leg_bounds(ch, take, v, typical, s.bounds, notes, limits)
     busy = {side: np.zeros(take.num_frames, dtype=bool) for side in ("left", "right")}
     for hd in holds:
         busy[hd.hand][hd.start:hd.end] = True
-    _arm_bounds(ch, take, v, typical, busy, s, notes, limits, progress)
+    arm_bounds(ch, _build(ch, v), take, v, typical, busy, s.bounds, notes, limits, progress)
     if holds:
         free = [k for k in FIT_KEYS if any(k in PLACE_KEYS[h.place] for h in holds)]
         # repeated holds on one place are one touch, and the body is symmetric: the median

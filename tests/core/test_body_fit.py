@@ -13,14 +13,13 @@ from helpers_body import region_distance
 
 from egonorm_core import body as B
 from egonorm_core.body import BodyParams, body_world, build_body_model, signed_distance_numpy
+from egonorm_core.body_bounds import leg_axis_distances, segment_distances
 from egonorm_core.body_fit import (
     FIT_KEYS,
     PLACE_KEYS,
     BodyFitError,
     check_plausible,
     fit_body,
-    leg_axis_distances,
-    segment_distances,
 )
 from egonorm_core.body_holds import (
     PLACES,
