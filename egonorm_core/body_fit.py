@@ -126,6 +126,7 @@ class FitResult:
         typical: the starting (typical) values of :data:`FIT_KEYS` [m].
         notes: one line per change the motion bounds made, and per bound a hold overrode.
         leg_overlap_frames: frames in which the fitted leg capsules still intersect.
+        values: the fitted :data:`FIT_KEYS` as a plain mapping [m].
     """
 
     params: BodyParams
