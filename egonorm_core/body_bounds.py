@@ -145,11 +145,12 @@ def torso_span(ch: Character) -> float:
 
 
 def arm_clearance(ch: Character, body: BodyModel, take: TakePose, frames: NDArray[np.int_],
-                   side: str) -> tuple[NDArray[np.float64], NDArray[np.float64],
-                                       NDArray[np.float64]]:
+                  side: str, tick: Callable[[int], None] | None = None
+                  ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """Per frame: the torso clearance (signed distance) of the outer upper arm axis and of
     the forearm axis [m], and the calibration-pose height (above the upperLeg joints'
-    mid-point, metres) of the torso triangle nearest to the arm."""
+    mid-point, metres) of the torso triangle nearest to the arm. ``tick(i)`` is called
+    after every 50th frame."""
     h = ch.humanoid
     ua, la, hd = (h.index(side + n) for n in ("UpperArm", "LowerArm", "Hand"))
     nbr = triangle_neighbors(body.tris)
@@ -172,6 +173,8 @@ def arm_clearance(ch: Character, body: BodyModel, take: TakePose, frames: NDArra
                 best = d
                 hh[i] = float((verts0[body.tris[tri, 0]] - bottom0) @ body.up)
         cu[i], cl[i] = up_best, lo_best
+        if tick is not None and i % 50 == 49:
+            tick(i + 1)
     return cu, cl, hh
 
 
@@ -183,15 +186,20 @@ def arm_bounds(ch: Character, body: BodyModel, take: TakePose, v: dict[str, floa
     (module docstring), ``body`` built from ``v``; ``busy`` (F,) per side marks the frames
     where that hand holds a touch. Same in/out arguments as :func:`leg_bounds`."""
     span = torso_span(ch)
-    for n_side, side in enumerate(("left", "right")):
-        if progress is not None:
-            progress(n_side, 2)
+    todo = {}
+    for side in ("left", "right"):
         frames = np.flatnonzero(arms_at_sides(ch, take, side) & ~busy[side])
-        if len(frames) == 0:
-            continue
         if len(frames) > s.max_frames:
             frames = frames[np.linspace(0, len(frames) - 1, s.max_frames).astype(int)]
-        cu, cl, hh = arm_clearance(ch, body, take, frames, side)
+        todo[side] = frames
+    total = sum(len(f) for f in todo.values())
+    done = 0
+    for side, frames in todo.items():
+        if len(frames) == 0:
+            continue
+        tick = None if progress is None else (lambda i, d=done: progress(d + i, total))
+        cu, cl, hh = arm_clearance(ch, body, take, frames, side, tick)
+        done += len(frames)
         for key, c in (("upper_arm_radius", cu), ("lower_arm_radius", cl)):
             clear = float(np.percentile(c, s.arm_percentile)) - s.margin
             old = v[key]
@@ -213,4 +221,4 @@ def arm_bounds(ch: Character, body: BodyModel, take: TakePose, v: dict[str, floa
                 notes.append(f"{key_w} {100 * w_old:.1f} -> {100 * v[key_w]:.1f} cm: the "
                              f"{side} arm at the side would still enter the torso")
     if progress is not None:
-        progress(2, 2)
+        progress(total, total)

@@ -99,8 +99,12 @@ def run(args: argparse.Namespace) -> int:
     clip = read_bvh(path)
     if clip.num_frames == 0:
         raise UserError(f"{path}: the clip has no frames")
-    motion, _scale, reason = clip_to_motion(clip, args.units)
+    out = Path(args.output)
+    if out.parent and not out.parent.exists():
+        raise UserError(f"{out}: the folder {out.parent} does not exist")
+    # the performer first: its errors (units, calibration frame) name the file
     performer = performer_from_clip(clip, args.units, args.calibration_frame, name=path.stem)
+    motion, _scale, reason = clip_to_motion(clip, args.units)
     take = take_pose(performer, motion)
     dt = take.frame_time
     print(f"take {path.name}: {take.num_frames} frames at {1.0 / dt:.0f} Hz ({reason}), "
@@ -127,7 +131,6 @@ def run(args: argparse.Namespace) -> int:
                    "start_s": round(h.start * dt, 2),
                    "residual_mm": round(float(1000 * g), 2)}
                   for h, g in zip(result.holds, result.residuals, strict=True)]
-    out = Path(args.output)
     kind = "motion-only fit" if not holds else f"fit to {len(holds)} holds"
     write_body_file(out, result.params, performer.skeleton.names, path.name, holds_info,
                     header=f"performer body from egonorm {NAME} ({kind}); metres")

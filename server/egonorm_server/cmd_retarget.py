@@ -47,9 +47,10 @@ def run(args: argparse.Namespace) -> int:
     clip = read_bvh(src_path)
     if clip.num_frames == 0:
         raise UserError(f"{src_path}: the clip has no frames")
-    motion, _scale, reason = clip_to_motion(clip, args.units)
+    # the performer first: its errors (units, calibration frame) name the file
     performer = performer_from_clip(clip, args.units, args.calibration_frame,
                                     name=src_path.stem)
+    motion, _scale, reason = clip_to_motion(clip, args.units)
     if args.performer_body is not None:
         performer = apply_body_file(performer, args.performer_body)
     target = load_character(args.target, units=args.target_units)

@@ -128,6 +128,19 @@ def test_no_holds_says_what_it_looked_for(tmp_path: Path, capsys) -> None:
     assert read_body_file(body).params.upper_leg_radius is not None
 
 
+def test_bad_options_are_one_line_errors(tmp_path: Path, capsys,
+                                         calibrated: tuple[Path, Path, str]) -> None:
+    take, _, _ = calibrated
+    out = tmp_path / "b.toml"
+    assert main(["calibrate-body", str(take), "-o", str(out), "--units", "furlong"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "take.bvh" in err and "'furlong'" in err
+    assert main(["calibrate-body", str(take), "-o", str(tmp_path / "no" / "b.toml")]) == 2
+    cap = capsys.readouterr()
+    assert "does not exist" in cap.err and cap.out == ""          # refused before fitting
+    assert not out.exists()
+
+
 def test_bad_body_files_name_the_problem(tmp_path: Path) -> None:
     p = tmp_path / "b.toml"
     p.write_text("[body]\nchest_front = 0.1\n", encoding="utf-8")
