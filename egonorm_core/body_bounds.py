@@ -205,7 +205,7 @@ def arm_bounds(ch: Character, body: BodyModel, take: TakePose, v: dict[str, floa
             old = v[key]
             floor = s.min_radius_fraction * typical[key]
             limits[key] = min(limits.get(key, np.inf), clear)
-            if clear < old:
+            if clear < old - 5e-4:
                 v[key] = max(clear, floor)
                 notes.append(f"{key} {100 * old:.1f} -> {100 * v[key]:.1f} cm: the {side} "
                              f"arm hangs {100 * (clear + s.margin):.1f} cm from the torso "

@@ -314,3 +314,40 @@ def test_character_from_motion_accepts_the_fitted_params(protocol_take, protocol
     ch = character_from_motion("p", motion, 1.0, 0, None, protocol_fit.params)
     for key in FIT_KEYS:
         assert getattr(ch.body.params, key) == pytest.approx(protocol_fit.values[key])
+
+
+def test_arms_hanging_close_shrink_the_arm_radius() -> None:
+    """Arms hanging 3 degrees out touch the typical chest: the motion-only fit thins the
+    upper arm until the arm axis clears the torso mesh by its radius (reference signed
+    distance), on at least 95 % of the frames (the bound is a 5th percentile)."""
+    from calib_take import TakeBuilder
+
+    from egonorm_core import quat
+    b = TakeBuilder(known_performer(), seed=6)
+    close = b.neutral.copy()
+    for side, s in (("left", -1.0), ("right", 1.0)):
+        close[b.idx(side + "UpperArm")] = quat.from_axis_angle([0, 0, 1], s * np.radians(87))
+    b.hold(close, 2.0, noise_deg=0.2)
+    typical = typical_performer()
+    take = take_pose(typical, b.motion())
+    r = fit_body(typical, take)
+    ru = r.values["upper_arm_radius"]
+    assert ru < r.typical["upper_arm_radius"] - 0.002
+    assert any("arm hangs" in n for n in r.notes)
+    h = typical.humanoid
+    clear = []
+    for f in range(0, take.num_frames, 6):
+        G, P = take.G[f], take.P[f]
+        verts = body_world(r.model, G, P)
+        worst = np.inf
+        for side in ("left", "right"):
+            ua, la = P[h.index(side + "UpperArm")], P[h.index(side + "LowerArm")]
+            for t in (0.5, 0.75, 1.0):
+                p = ua + t * (la - ua)
+                d = min(B.point_triangle_distance(p, *verts[tri]) for tri in r.model.tris)
+                if B.winding_number(verts, r.model.tris, p) > 0.5:
+                    d = -d
+                worst = min(worst, d - ru)
+        clear.append(worst)
+    clear = np.array(clear)
+    assert np.mean(clear >= 0.0) >= 0.95 and clear.min() > -0.001
