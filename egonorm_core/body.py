@@ -443,8 +443,9 @@ def build_body_model(skeleton: Skeleton, humanoid: HumanoidMap, rest_rot: NDArra
     head = ids["head"]
     head_len = max((float(np.dot(P[k] - P[head], up)) for k in _descendants(skeleton, head)),
                    default=0.0)
-    if head_len < 0.01:
-        head_len = 0.1 * max(float(P[head, 1]) - y_low, 0.0) / 0.9
+    head_above = max(float(P[head, 1]) - y_low, 0.0)
+    if head_len < 0.03 * head_above:    # relative: a uniformly scaled rig gets a scaled body
+        head_len = 0.1 * head_above / 0.9
     head_top = P[head] + head_len * up
     h_est = float(head_top[1]) - y_low
     if not h_est > 0.05:

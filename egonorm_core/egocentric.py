@@ -40,6 +40,11 @@ P_OFLOOR = 2
 P_TAUFLOOR = 3
 P_FLAG = 4
 P_SURFACE = 10
+P_FAR_START = 12
+P_FAR_END = 13
+#: appended by the pair tables: avatar / performer height, 1 / performer height [1/m]
+P_HRATIO = 14
+P_INV_HEIGHT = 15
 
 _TINY = 1e-12
 CONTACT_EPS = 1e-9
@@ -134,7 +139,8 @@ def encode_into(G: NDArray[np.float64], P: NDArray[np.float64], fcorr: NDArray[n
                 ref: NDArray[np.float64], rloc: NDArray[np.float64],
                 vloc: NDArray[np.float64], vlen: NDArray[np.float64],
                 coef: NDArray[np.float64], tau: NDArray[np.float64],
-                lam: NDArray[np.float64], egap: NDArray[np.float64]) -> None:
+                lam: NDArray[np.float64], egap: NDArray[np.float64],
+                sgap: NDArray[np.float64]) -> None:
     """Encode the performer's four effectors against their components (METHOD.md §2).
 
     Args:
@@ -152,7 +158,9 @@ def encode_into(G: NDArray[np.float64], P: NDArray[np.float64], fcorr: NDArray[n
         params: settings vector (P_* indices).
         ref, rloc, vloc: (4, K, 3) outputs (vloc: unit direction of v in the component
             frame); vlen (4, K) normalized length; coef (4, K, L-1); tau, lam (4, K);
-            egap (4,) the effector surface's smallest gap to any component [m].
+            egap (4,) the effector surface's smallest gap to any component [m];
+            sgap (4, K) the signed gap of the effector's surface to each component [m]
+            (negative inside a capsule or below the floor; unsigned for a triangle).
     """
     surf = 1.0 if params[P_SURFACE] > 0.5 else 0.0
     power = params[P_POWER]
@@ -168,6 +176,7 @@ def encode_into(G: NDArray[np.float64], P: NDArray[np.float64], fcorr: NDArray[n
             typ = ctype[e, k]
             idx = cidx[e, k]
             cosn = 1.0
+            raxis = 0.0
             if typ == COMP_TRI:
                 a, b, c = tris[idx, 0], tris[idx, 1], tris[idx, 2]
                 u, v, w = closest_on_triangle(px, py, pz, verts[a, 0], verts[a, 1], verts[a, 2],
@@ -185,6 +194,7 @@ def encode_into(G: NDArray[np.float64], P: NDArray[np.float64], fcorr: NDArray[n
                 fw, fx, fy, fz = _frame_quat(G, fcorr, j0)
                 rx, ry, rz = px - qx, py - qy, pz - qz
                 rn = math.sqrt(rx * rx + ry * ry + rz * rz)
+                raxis = rn
                 if rn < 1e-9:
                     # on the axis: any radial direction; take the frame's first axis
                     rx, ry, rz = qrot_s(fw, fx, fy, fz, 1.0, 0.0, 0.0)
@@ -211,6 +221,12 @@ def encode_into(G: NDArray[np.float64], P: NDArray[np.float64], fcorr: NDArray[n
             vx, vy, vz = px - xx, py - xy, pz - xz
             vn = math.sqrt(vx * vx + vy * vy + vz * vz)
             gmin = min(gmin, vn - eff_r[e])
+            if typ == COMP_CAP:
+                sgap[e, k] = raxis - cap_r[idx] - eff_r[e]
+            elif typ == COMP_FLOOR:
+                sgap[e, k] = py - floor_h - eff_r[e]
+            else:
+                sgap[e, k] = vn - eff_r[e]
             # Eq. 2-3 over the kinematic path
             tau_k = 0.0
             slen = 0.0

@@ -46,6 +46,10 @@ class MethodSettings:
         clearance_keep: the penetration relaxation keeps up to this much of the performer
             effector's smallest gap to its body (scaled by the height ratio) [m]; 0 pushes
             targets only onto the surface.
+        far_start, far_end: where the performer's hand or foot is farther than ``far_start``
+            (a fraction of its height) from every component, its target blends smoothly
+            into the rotation-copy position, reaching it at ``far_end``: far from the body
+            the avatar keeps the performer's limb directions [-].
         filter_min_cutoff: One Euro filter on the decoded hand/foot targets: cutoff at
             rest [Hz]; 0 (default) switches it off. Stateful: trades jitter for lag.
         filter_beta: its speed coefficient [s/m]; filter_d_cutoff: its derivative cutoff [Hz].
@@ -62,6 +66,8 @@ class MethodSettings:
     swivel_step_rad: float = 0.25
     surface_gap: bool = True
     clearance_keep: float = 0.05
+    far_start: float = 0.05
+    far_end: float = 0.15
     filter_min_cutoff: float = 0.0
     filter_beta: float = 0.5
     filter_d_cutoff: float = 1.0
@@ -82,7 +88,8 @@ class MethodSettings:
                          self.tau_floor, float(METHOD_FLAGS[method]),
                          float(self.penetration_relax), float(self.swivel_relax),
                          float(self.sweep), float(self.swivel_steps), self.swivel_step_rad,
-                         float(self.surface_gap), self.clearance_keep])
+                         float(self.surface_gap), self.clearance_keep, self.far_start,
+                         self.far_end])
 
     def as_dict(self) -> dict[str, Any]:
         """Plain dict (for reports)."""

@@ -28,7 +28,11 @@ from .egocentric import (
     COMP_CAP,
     COMP_FLOOR,
     COMP_TRI,
+    P_FAR_END,
+    P_FAR_START,
     P_FLAG,
+    P_HRATIO,
+    P_INV_HEIGHT,
     decode_effector,
     encode_into,
     segments_into,
@@ -87,6 +91,10 @@ def _lift(name: str, common: set[str]) -> str:
     return _ancestors(name, common)[0]
 
 
+#: a target closer than this to its allowed gap is left where it is [m]
+_PUSH_TOL = 1e-9
+
+
 def canonical_path(start: str, end: str, common: set[str]) -> list[str]:
     """Canonical joints from ``start`` up to the common ancestor, then down to ``end``."""
     up = _ancestors(start, common)
@@ -96,15 +104,29 @@ def canonical_path(start: str, end: str, common: set[str]) -> list[str]:
 
 
 @njit
-def _push_out(e: int, px: float, py: float, pz: float, r_e: float, r_floor: float,
+def _push_out(e: int, px: float, py: float, pz: float, r_e: float,
               P: NDArray[np.float64], verts: NDArray[np.float64], tris: NDArray[np.int32],
               cap_j0: NDArray[np.int32], cap_j1: NDArray[np.int32],
               cap_r: NDArray[np.float64], floor_h: float, ncomp: NDArray[np.int32],
               ctype: NDArray[np.int32], cidx: NDArray[np.int32], bounds: NDArray[np.float64],
               spheres: NDArray[np.float64], vnormals: NDArray[np.float64],
-              nbr: NDArray[np.int32]) -> tuple[float, float, float]:
-    """Move p out of the body (mesh, off-chain capsules) grown by r_e and above the floor
-    by r_floor; 3 passes."""
+              nbr: NDArray[np.int32], sgap: NDArray[np.float64], mgap: NDArray[np.float64],
+              egap: NDArray[np.float64], keep: float, hratio: float, relative: bool
+              ) -> tuple[float, float, float]:
+    """Move p out of what the avatar's body (mesh, off-chain capsules, floor) intrudes on
+    beyond the performer's own gap to the same part; 3 passes.
+
+    The allowed gap of the effector's surface (radius ``r_e``) to each part is the
+    performer's signed gap to it (``sgap`` (4, K) per capsule/floor component, ``mgap`` (4,)
+    to the mesh), capped for the body by the performer's smallest gap to anything
+    (``egap``, ``mgap``) clamped to [0, ``keep``] (a target is pushed out by at most the
+    performer's clearance, and never further than ``keep`` [m]), capped at 0 for the floor,
+    and scaled by ``hratio`` (avatar / performer height):
+    where the performer is 1 cm inside its own thigh, the avatar may be 1 cm x hratio inside
+    its own, so the performer's own skeleton is reproduced exactly. ``relative`` False
+    (no encoding, method ``mkm``) allows a zero gap everywhere.
+    """
+    g_keep = min(max(min(egap[e], mgap[e]), 0.0), keep)
     for _ in range(3):
         moved = False
         for k in range(ncomp[e]):
@@ -123,30 +145,72 @@ def _push_out(e: int, px: float, py: float, pz: float, r_e: float, r_floor: floa
                 qx, qy, qz = P[a0, 0] + t * dx, P[a0, 1] + t * dy, P[a0, 2] + t * dz
                 rx, ry, rz = px - qx, py - qy, pz - qz
                 rn = np.sqrt(rx * rx + ry * ry + rz * rz)
-                need = cap_r[i] + r_e
-                if rn < need and rn > 1e-12:
+                allowed = min(sgap[e, k], g_keep) * hratio if relative else 0.0
+                need = cap_r[i] + r_e + allowed
+                if rn < need - _PUSH_TOL and rn > 1e-12:
                     s = need / rn
                     px, py, pz = qx + rx * s, qy + ry * s, qz + rz * s
                     moved = True
             elif typ == COMP_FLOOR:
-                if py < floor_h + r_floor:
-                    py = floor_h + r_floor
+                allowed = min(sgap[e, k], 0.0) * hratio if relative else 0.0
+                need = floor_h + r_e + allowed
+                if py < need - _PUSH_TOL:
+                    py = need
                     moved = True
-        if tris.shape[0] > 0 and box_distance(bounds, px, py, pz) < r_e:
+        need = r_e + (min(mgap[e], g_keep) * hratio if relative else 0.0)
+        if tris.shape[0] > 0 and box_distance(bounds, px, py, pz) < max(need, 1e-9):
             d, qx, qy, qz, t = mesh_signed_distance(verts, tris, spheres, vnormals, nbr,
                                                     px, py, pz)
-            if d < r_e and t >= 0:
-                nx, ny, nz = triangle_frame(verts, tris, t)[6:9]
+            if d < need - _PUSH_TOL and t >= 0:
                 if d > 1e-9:
-                    # outside but too close: along the separating direction
-                    s = r_e / d
-                    px, py, pz = qx + (px - qx) * s, qy + (py - qy) * s, qz + (pz - qz) * s
+                    nx, ny, nz = (px - qx) / d, (py - qy) / d, (pz - qz) / d
+                elif d < -1e-9:
+                    nx, ny, nz = (qx - px) / -d, (qy - py) / -d, (qz - pz) / -d
                 else:
-                    px, py, pz = qx + nx * r_e, qy + ny * r_e, qz + nz * r_e
+                    nx, ny, nz = triangle_frame(verts, tris, t)[6:9]
+                px, py, pz = qx + nx * need, qy + ny * need, qz + nz * need
                 moved = True
         if not moved:
             break
     return px, py, pz
+
+
+@njit
+def _far_weight(g: float, g0: float, g1: float) -> float:
+    """1 at or below the normalized gap g0, 0 at or above g1, smooth (C1) between."""
+    if g <= g0:
+        return 1.0
+    if g >= g1:
+        return 0.0
+    x = (g - g0) / (g1 - g0)
+    return 1.0 - x * x * (3.0 - 2.0 * x)
+
+
+@njit
+def _mesh_gaps(P: NDArray[np.float64], verts: NDArray[np.float64], tris: NDArray[np.int32],
+               eff: NDArray[np.int32], eff_r: NDArray[np.float64], keep: float,
+               bounds: NDArray[np.float64], spheres: NDArray[np.float64],
+               vnormals: NDArray[np.float64], nbr: NDArray[np.int32],
+               out: NDArray[np.float64]) -> None:
+    """The performer's signed gap (4,) [m] of each effector's surface to its mesh (posed
+    ``verts``); also fills the mesh's ``bounds``, ``spheres`` and ``vnormals``. Only gaps
+    below ``keep`` matter to the relaxation; beyond the mesh's bounds by more than the
+    effector radius + ``keep`` the gap is reported as 1e300."""
+    if tris.shape[0] == 0:
+        for e in range(4):
+            out[e] = 1e300
+        return
+    bounds_into(verts, bounds)
+    triangle_spheres_into(verts, tris, spheres)
+    vertex_normals_into(verts, tris, vnormals)
+    for e in range(4):
+        j = eff[e]
+        x, y, z = P[j, 0], P[j, 1], P[j, 2]
+        if box_distance(bounds, x, y, z) < eff_r[e] + keep + 1e-6:
+            out[e] = mesh_signed_distance(verts, tris, spheres, vnormals, nbr, x, y, z)[0] \
+                - eff_r[e]
+        else:
+            out[e] = 1e300
 
 
 @njit
@@ -192,7 +256,8 @@ def solve_frame(src_G: NDArray[np.float64], src_P: NDArray[np.float64],
                 spheres_s: NDArray[np.float64], spheres_t: NDArray[np.float64],
                 order: NDArray[np.int32], other_arm: NDArray[np.int32],
                 arm_cap: NDArray[np.int32], egap: NDArray[np.float64],
-                fstate: NDArray[np.float64], fparams: NDArray[np.float64],
+                sgap: NDArray[np.float64], mgap: NDArray[np.float64],
+                copyp: NDArray[np.float64], fstate: NDArray[np.float64], fparams: NDArray[np.float64],
                 fbuf: NDArray[np.float64], vnorm_s: NDArray[np.float64],
                 vnorm_t: NDArray[np.float64], nbr: NDArray[np.int32],
                 sub_end: NDArray[np.int32],
@@ -218,7 +283,9 @@ def solve_frame(src_G: NDArray[np.float64], src_P: NDArray[np.float64],
     step = params[9]
     surf = 1.0 if params[10] > 0.5 else 0.0
     keep = params[11]
-    hratio = params[12]
+    far0, far1 = params[P_FAR_START], params[P_FAR_END]
+    hratio = params[P_HRATIO]
+    inv_hs = params[P_INV_HEIGHT]
     if flag != FLAG_MKM and do_encode:
         place_vertices_into(src_vj, src_vl, src_G, src_P, src_verts)
         triangle_frames_into(src_verts, tris, frames_s)
@@ -226,7 +293,9 @@ def solve_frame(src_G: NDArray[np.float64], src_P: NDArray[np.float64],
         encode_into(src_G, src_P, src_ident, src_verts, tris, frames_s, src_capj[:, 0],
                     src_capj[:, 1], cap_r_s, src_floor, limbs_s[:, 2], eff_r_s, ncomp, ctype,
                     cidx, plen, pseg, seg_vec, seg_len_s, seg_inv, params, ref, rloc, vloc,
-                    vlen, coef, tau, lam, egap)
+                    vlen, coef, tau, lam, egap, sgap)
+        _mesh_gaps(src_P, src_verts, tris, limbs_s[:, 2], eff_r_s, keep, bounds_s, spheres_s,
+                   vnorm_s, nbr, mgap)
     place_vertices_into(tgt_vj, tgt_vl, G, P, tgt_verts)
     bounds_into(tgt_verts, bounds_t)
     triangle_spheres_into(tgt_verts, tris, spheres_t)
@@ -235,6 +304,11 @@ def solve_frame(src_G: NDArray[np.float64], src_P: NDArray[np.float64],
         triangle_frames_into(tgt_verts, tris, frames_t)
         # segment lengths of the avatar: IK below only moves rigid limb bones
         segments_into(P, seg_t, seg_vec, seg_len_t, seg_inv)
+    for e in range(4):
+        # the rotation-copy position of each effector (the far-field target)
+        copyp[e, 0] = P[limbs_t[e, 2], 0]
+        copyp[e, 1] = P[limbs_t[e, 2], 1]
+        copyp[e, 2] = P[limbs_t[e, 2], 2]
     for oi in range(order.shape[0]):
         e = order[oi]
         if oi == 4 and flag != FLAG_MKM:
@@ -259,6 +333,13 @@ def solve_frame(src_G: NDArray[np.float64], src_P: NDArray[np.float64],
                                          seg_len_t, ref, rloc, vloc, vlen, coef, tau, lam,
                                          flag != FLAG_RD, params[3],
                                          surf * (eff_r_s[e] if flag == FLAG_RD else eff_r_t[e]))
+            # far from every component the performer's own limb directions: blend towards
+            # the copy pose as the performer's gap grows from far0 to far1 (of its height)
+            a = _far_weight(egap[e] * inv_hs, far0, far1)
+            if a < 1.0:
+                tx = a * tx + (1.0 - a) * copyp[e, 0]
+                ty = a * ty + (1.0 - a) * copyp[e, 1]
+                tz = a * tz + (1.0 - a) * copyp[e, 2]
         if fparams[0] > 0.0:
             # optional One Euro filter on the decoded target (stateful; off by default)
             fbuf[0] = tx
@@ -277,14 +358,12 @@ def solve_frame(src_G: NDArray[np.float64], src_P: NDArray[np.float64],
             reach = (l1 + l2) * (1.0 - 1e-9)
             # keep (part of) the performer's own clearance, so that a target decoded just
             # inside a curved torso is not snapped onto the surface (a false contact)
-            r_push = eff_r_t[e]
-            if flag != FLAG_MKM and keep > 0.0:
-                r_push += min(max(egap[e], 0.0), keep) * hratio
             for _ in range(3):
-                tx, ty, tz = _push_out(e, tx, ty, tz, r_push, eff_r_t[e], P, tgt_verts, tris,
+                tx, ty, tz = _push_out(e, tx, ty, tz, eff_r_t[e], P, tgt_verts, tris,
                                        tgt_capj[:, 0], tgt_capj[:, 1], cap_r_t, tgt_floor,
                                        ncomp, ctype, cidx, bounds_t, spheres_t, vnorm_t,
-                                       nbr)
+                                       nbr, sgap, mgap, egap, keep, hratio,
+                                       flag != FLAG_MKM)
                 dx, dy, dz = tx - sx, ty - sy, tz - sz
                 dn = np.sqrt(dx * dx + dy * dy + dz * dz)
                 if dn <= reach:
@@ -304,9 +383,6 @@ def solve_frame(src_G: NDArray[np.float64], src_P: NDArray[np.float64],
                 # the performer's own clearance: only undo penetration the performer did not
                 # make
                 sl, se2 = limbs_s[e, 1], limbs_s[e, 2]
-                bounds_into(src_verts, bounds_s)
-                triangle_spheres_into(src_verts, tris, spheres_s)
-                vertex_normals_into(src_verts, tris, vnorm_s)
                 cs = _clearance(src_verts, tris, bounds_s, spheres_s, vnorm_s, nbr,
                                 cap_r_s[arm_cap[e]],
                                 src_P[sl, 0], src_P[sl, 1],
@@ -337,7 +413,8 @@ def solve_frame(src_G: NDArray[np.float64], src_P: NDArray[np.float64],
 
 
 #: buffers the encoder writes and the decoder reads (shared by avatars of one performer)
-ENCODING_BUFFERS = ("ref", "rloc", "vloc", "vlen", "coef", "tau", "lam", "egap", "src_verts",
+ENCODING_BUFFERS = ("ref", "rloc", "vloc", "vlen", "coef", "tau", "lam", "egap", "sgap", "mgap",
+                    "src_verts",
                     "frames_s", "bounds_s", "spheres_s", "vnorm_s")
 
 
@@ -352,7 +429,7 @@ def ego_step(src_rot: Any, src_trans: Any, src_parents: Any, tgt_mode: Any, tgt_
              cidx: Any, plen: Any, pseg: Any, seg_s: Any, seg_t: Any, seg_vec: Any,
              seg_len_s: Any, seg_len_t: Any, seg_inv: Any, frames_s: Any, frames_t: Any,
              bounds_s: Any, bounds_t: Any, spheres_s: Any, spheres_t: Any, order: Any,
-             other_arm: Any, arm_cap: Any, egap: Any, fstate: Any, fparams: Any, fbuf: Any,
+             other_arm: Any, arm_cap: Any, egap: Any, sgap: Any, mgap: Any, copyp: Any, fstate: Any, fparams: Any, fbuf: Any,
              vnorm_s: Any, vnorm_t: Any, nbr: Any, sub_end: Any, params: Any, ref: Any, rloc: Any,
              vloc: Any, vlen: Any, coef: Any, tau: Any, lam: Any, targets: Any,
              do_encode: Any) -> None:
@@ -368,7 +445,7 @@ def ego_step(src_rot: Any, src_trans: Any, src_parents: Any, tgt_mode: Any, tgt_
                 tgt_floor, fcorr, limbs_s, limbs_t, eff_r_s, eff_r_t, limb_ratio, ncomp, ctype,
                 cidx, plen, pseg, seg_s, seg_t, seg_vec, seg_len_s, seg_len_t, seg_inv, frames_s,
                 frames_t, bounds_s, bounds_t, spheres_s, spheres_t, order, other_arm, arm_cap,
-                egap, fstate, fparams, fbuf, vnorm_s, vnorm_t, nbr, sub_end, params, ref, rloc,
+                egap, sgap, mgap, copyp, fstate, fparams, fbuf, vnorm_s, vnorm_t, nbr, sub_end, params, ref, rloc,
                 vloc, vlen, coef, tau, lam, targets, do_encode)
 
 
@@ -424,7 +501,8 @@ class PairTables:
                  a["seg_t"], a["seg_vec"], a["seg_len_s"], a["seg_len_t"],
                  a["seg_inv"], a["frames_s"], a["frames_t"], a["bounds_s"],
                  a["bounds_t"], a["spheres_s"], a["spheres_t"], a["order"],
-                 a["other_arm"], a["arm_cap"], a["egap"], a["fstate"], a["fparams"],
+                 a["other_arm"], a["arm_cap"], a["egap"], a["sgap"], a["mgap"], a["copyp"],
+                 a["fstate"], a["fparams"],
                  a["fbuf"], a["vnorm_s"], a["vnorm_t"], a["nbr"], a["sub_end"],
                  a["params"], a["ref"], a["rloc"], a["vloc"], a["vlen"], a["coef"],
                  a["tau"], a["lam"], a["targets"], self.encode)
@@ -536,7 +614,8 @@ def build_pair_tables(source: Character, target: Character, settings: MethodSett
         "arm_cap": np.array([list(bs.cap_region).index(region_index[n]) for n in
                              ("leftLowerArm", "rightLowerArm", "leftLowerLeg",
                               "rightLowerLeg")], dtype=np.int32),
-        "egap": np.zeros(4),
+        "egap": np.zeros(4), "sgap": np.zeros((4, kmax)), "mgap": np.zeros(4),
+        "copyp": np.zeros((4, 3)),
         "fstate": new_state(12), "fbuf": np.zeros(3),
         "vnorm_s": np.zeros((bs.vert_joint.shape[0], 3)),
         "vnorm_t": np.zeros((bt.vert_joint.shape[0], 3)),
@@ -549,7 +628,7 @@ def build_pair_tables(source: Character, target: Character, settings: MethodSett
         "other_arm": np.array([int(r) in (region_index["leftUpperArm"],
                                           region_index["leftLowerArm"])
                                for r in bs.cap_region], dtype=np.int32),
-        "params": np.append(settings.as_array(method), bt.height / bs.height),
+        "params": np.append(settings.as_array(method), [bt.height / bs.height, 1.0 / bs.height]),
         "ref": np.zeros((4, kmax, 3)), "rloc": np.zeros((4, kmax, 3)),
         "vloc": np.zeros((4, kmax, 3)), "vlen": np.zeros((4, kmax)),
         "coef": np.zeros((4, kmax, max(lmax - 1, 1))),

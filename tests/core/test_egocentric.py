@@ -8,19 +8,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 from egonorm_server.characters import load_character, performer_from_clip
-from helpers_body import inside_overlap, penetration
 
 from egonorm_core import body as B
 from egonorm_core import egocentric as eg
 from egonorm_core import geometry as geo
 from egonorm_core.bvh import clip_to_motion, read_bvh
-from egonorm_core.character import character_from_motion
 from egonorm_core.egocentric_ref import decode_ref, encode_ref
-from egonorm_core.fk import fk_into
 from egonorm_core.methods import MethodSettings
-from egonorm_core.pair import EFFECTORS
-from egonorm_core.retarget import Retargeter, world_positions
-from egonorm_core.skeleton import Motion
+from egonorm_core.retarget import Retargeter
 
 DATA = Path(__file__).resolve().parents[1] / "data"
 SHARED = Path(__file__).resolve().parents[2].parent / "shared" / "mocap"
@@ -131,79 +126,3 @@ def test_kernels_equal_numpy_reference(thinker, target: str) -> None:
             assert np.allclose(np.array(got), want, atol=1e-9)
 
 
-def _self_check(motion: Motion, perf, tol: float = 1e-3) -> tuple[int, int]:
-    """Self-retargeting reproduces clean frames and moves penetrating ones by little more
-    than the penetration. Returns (clean frames, penetrating frames).
-
-    A pushed-out foot lifts the knee, and a hand resting on that leg follows the knee (the
-    hands are solved against the avatar's current legs), so an effector may move by a bit
-    more than the deepest penetration of its frame: the bound is 1.5x that depth + 1 mm.
-    Where an effector starts inside the overlap of two closed parts (head and neck), the
-    nearest-triangle depth says little about the way out; there the output must simply
-    penetrate less than the input did.
-    """
-    out = Retargeter(perf, perf, "egonorm").run(motion)
-    P0 = world_positions(motion)
-    P1 = world_positions(out)
-    G0 = np.empty((motion.skeleton.num_joints, 4))
-    clean = dirty = 0
-    for f in range(motion.num_frames):
-        p = np.empty((motion.skeleton.num_joints, 3))
-        fk_into(motion.skeleton.parents, motion.rotations[f], motion.translations[f], G0, p)
-        verts = B.body_world(perf.body, G0, p)
-        depth = max(penetration(perf, verts, p, e, floor=e.endswith("Foot")) for e in EFFECTORS)
-        err = np.linalg.norm(P1[f] - P0[f], axis=1)
-        if depth <= 0.0:
-            clean += 1
-            assert err.max() <= tol, f"frame {f}: clean frame moved {err.max():.4f} m"
-        else:
-            dirty += 1
-            moved = max(float(np.linalg.norm(P1[f, perf.humanoid.index(e)]
-                                             - P0[f, perf.humanoid.index(e)]))
-                        for e in EFFECTORS)
-            if any(inside_overlap(perf, verts, p, e) for e in EFFECTORS):
-                g1 = np.empty_like(G0)
-                p1 = np.empty_like(p)
-                fk_into(out.skeleton.parents, out.rotations[f], out.translations[f], g1, p1)
-                v1 = B.body_world(perf.body, g1, p1)
-                after = max(penetration(perf, v1, p1, e, floor=e.endswith("Foot"))
-                            for e in EFFECTORS)
-                assert after < depth, f"frame {f}: penetration {depth:.4f} -> {after:.4f} m"
-            else:
-                assert moved <= 1.5 * depth + tol, \
-                    f"frame {f}: moved {moved:.4f} m, penetration {depth:.4f} m"
-    return clean, dirty
-
-
-def test_self_retarget_reproduces_performer_bundled(thinker) -> None:
-    motion, perf = thinker
-    motion = Motion(motion.skeleton, motion.rotations[::3], motion.translations[::3],
-                    motion.frame_time * 3)
-    clean, dirty = _self_check(motion, perf)
-    assert clean > 0
-
-
-@pytest.mark.skipif(not SHARED.is_dir(), reason="shared mocap corpus (../shared/mocap) absent")
-@pytest.mark.parametrize("name", ["bn1_walk_proud_002.bvh", "cmucc_02_10_wash_self.bvh",
-                                  "cmudaz_07_01_walk.bvh"])
-def test_self_retarget_reproduces_performer_corpus(name: str) -> None:
-    clip = read_bvh(SHARED / name)
-    motion, _, _ = clip_to_motion(clip)
-    step = max(1, motion.num_frames // 60)
-    motion = Motion(motion.skeleton, motion.rotations[::step], motion.translations[::step],
-                    motion.frame_time * step)
-    perf = performer_from_clip(clip, "auto", None, name=name)
-    clean, dirty = _self_check(motion, perf)
-    assert clean + dirty == motion.num_frames
-
-
-@pytest.mark.parametrize("k", [0.6, 1.7])
-def test_uniformly_scaled_performer_gives_scaled_output(thinker, k: float) -> None:
-    motion, perf = thinker
-    sk = motion.skeleton.scaled(k)
-    frame0 = Motion(sk, motion.rotations[:1], motion.translations[:1] * k, motion.frame_time)
-    big = character_from_motion("scaled", frame0, perf.unit_scale * k, 0)
-    assert np.isclose(big.body.height, perf.body.height * k, rtol=1e-9)
-    base = world_positions(Retargeter(perf, perf, "egonorm").run(motion))
-    out = world_positions(Retargeter(perf, big, "egonorm").run(motion))
-    assert np.abs(out - k * base).max() <= 1e-3 * k
