@@ -257,8 +257,9 @@ def solve_frame(src_G: NDArray[np.float64], src_P: NDArray[np.float64],
                 order: NDArray[np.int32], other_arm: NDArray[np.int32],
                 arm_cap: NDArray[np.int32], egap: NDArray[np.float64],
                 sgap: NDArray[np.float64], mgap: NDArray[np.float64],
-                copyp: NDArray[np.float64], fstate: NDArray[np.float64], fparams: NDArray[np.float64],
-                fbuf: NDArray[np.float64], vnorm_s: NDArray[np.float64],
+                copyp: NDArray[np.float64], fstate: NDArray[np.float64],
+                fparams: NDArray[np.float64], fbuf: NDArray[np.float64],
+                vnorm_s: NDArray[np.float64],
                 vnorm_t: NDArray[np.float64], nbr: NDArray[np.int32],
                 sub_end: NDArray[np.int32],
                 params: NDArray[np.float64],
@@ -429,7 +430,8 @@ def ego_step(src_rot: Any, src_trans: Any, src_parents: Any, tgt_mode: Any, tgt_
              cidx: Any, plen: Any, pseg: Any, seg_s: Any, seg_t: Any, seg_vec: Any,
              seg_len_s: Any, seg_len_t: Any, seg_inv: Any, frames_s: Any, frames_t: Any,
              bounds_s: Any, bounds_t: Any, spheres_s: Any, spheres_t: Any, order: Any,
-             other_arm: Any, arm_cap: Any, egap: Any, sgap: Any, mgap: Any, copyp: Any, fstate: Any, fparams: Any, fbuf: Any,
+             other_arm: Any, arm_cap: Any, egap: Any, sgap: Any, mgap: Any, copyp: Any,
+             fstate: Any, fparams: Any, fbuf: Any,
              vnorm_s: Any, vnorm_t: Any, nbr: Any, sub_end: Any, params: Any, ref: Any, rloc: Any,
              vloc: Any, vlen: Any, coef: Any, tau: Any, lam: Any, targets: Any,
              do_encode: Any) -> None:
@@ -445,8 +447,8 @@ def ego_step(src_rot: Any, src_trans: Any, src_parents: Any, tgt_mode: Any, tgt_
                 tgt_floor, fcorr, limbs_s, limbs_t, eff_r_s, eff_r_t, limb_ratio, ncomp, ctype,
                 cidx, plen, pseg, seg_s, seg_t, seg_vec, seg_len_s, seg_len_t, seg_inv, frames_s,
                 frames_t, bounds_s, bounds_t, spheres_s, spheres_t, order, other_arm, arm_cap,
-                egap, sgap, mgap, copyp, fstate, fparams, fbuf, vnorm_s, vnorm_t, nbr, sub_end, params, ref, rloc,
-                vloc, vlen, coef, tau, lam, targets, do_encode)
+                egap, sgap, mgap, copyp, fstate, fparams, fbuf, vnorm_s, vnorm_t, nbr, sub_end,
+                params, ref, rloc, vloc, vlen, coef, tau, lam, targets, do_encode)
 
 
 @dataclass(eq=False)
