@@ -406,6 +406,22 @@ def solve_frame(src_G: NDArray[np.float64], src_P: NDArray[np.float64],
                             bm = cand
                         if c >= need + 1e-3:
                             found = True
+                            # the smallest swivel that clears, by bisection between the
+                            # last angle that did not and this one: the swivel then moves
+                            # continuously with the pose instead of in steps
+                            lo, hi = sign * (s - 1) * step, sign * s * step
+                            for _ in range(8):
+                                mid = 0.5 * (lo + hi)
+                                cm = solve_middle(sx, sy, sz, l1, l2, tx, ty, tz, px, py, pz,
+                                                  mid)
+                                c = _clearance(tgt_verts, tris, bounds_t, spheres_t, vnorm_t,
+                                               nbr, cap_r_t[arm_cap[e]], cm[0], cm[1], cm[2],
+                                               cm[3], cm[4], cm[5])
+                                if c >= need:
+                                    hi = mid
+                                    bm = cm
+                                else:
+                                    lo = mid
                             break
                     if found:
                         break

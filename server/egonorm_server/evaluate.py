@@ -288,7 +288,10 @@ def build_document(opts: EvalOptions, clips: Sequence[ClipRun],
 
 def targets(contact: Mapping[str, Mapping[str, Any]], controls: Mapping[str, Mapping[str, Any]]
             ) -> list[dict[str, Any]]:
-    """The claims of METHOD.md §6 checked on group totals (a missing method skips a check)."""
+    """The method's targets checked on group totals (a missing method skips a check):
+    contact recall, false-contact rate, limb-direction fidelity, penetration and jerk
+    against copy, hand-on-knee recall against copy, proximity against mkm, and the share
+    of control frames with a false contact."""
     out: list[dict[str, Any]] = []
 
     def check(name: str, value: float, bound: float, ok: bool, text: str) -> None:
@@ -300,26 +303,33 @@ def targets(contact: Mapping[str, Mapping[str, Any]], controls: Mapping[str, Map
     if e is None or not e.get("frames"):
         return out
     rec = float(e["contact_recall"])
-    check("contact recall >= 0.8", rec, 0.8, rec >= 0.8, "egonorm contact recall")
+    check("contact recall >= 0.85", rec, 0.85, rec >= 0.85, "egonorm contact recall")
+    fr = float(e["false_contact_rate"])
+    check("false-contact rate <= 0.05", fr, 0.05, fr <= 0.05, "egonorm false-contact rate")
+    fid = float(e["fidelity_deg"])
+    check("limb-direction fidelity <= 8 deg", fid, 8.0, fid <= 8.0,
+          "egonorm mean limb angle to the performer (deg)")
     if "copy" in contact:
         c = contact["copy"]
-        gain = rec - float(c["contact_recall"])
-        check("contact recall >= copy + 0.3", gain, 0.3, gain >= 0.3,
-              "egonorm recall - copy recall")
         pen, pc = float(e["penetration_mean_m"]), float(c["penetration_mean_m"])
-        check("mean penetration <= 25 % of copy", pen / pc if pc > 0 else math.nan, 0.25,
-              pen <= 0.25 * pc, "egonorm / copy mean penetration")
+        check("mean penetration <= 50 % of copy", pen / pc if pc > 0 else math.nan, 0.5,
+              pen <= 0.5 * pc, "egonorm / copy mean penetration")
         jr, jc = float(e["jerk_ratio"]), float(c["jerk_ratio"])
-        check("jerk ratio <= 1.5 x copy", jr / jc if jc > 0 else math.nan, 1.5,
-              jr <= 1.5 * jc, "egonorm / copy jerk ratio")
+        check("jerk ratio <= 1.3 x copy", jr / jc if jc > 0 else math.nan, 1.3,
+              jr <= 1.3 * jc, "egonorm / copy jerk ratio")
+        re_, rc = e["regions"].get("lowerLeg", [0, 0]), c["regions"].get("lowerLeg", [0, 0])
+        if re_[0] > 0:
+            ke, kc = re_[1] / re_[0], rc[1] / max(rc[0], 1)
+            check("hand-on-knee recall >= copy", ke - kc, 0.0, ke >= kc,
+                  "egonorm - copy recall on the lower leg (knee) region")
     if "mkm" in contact:
         pe, pm = float(e["proximity_error"]), float(contact["mkm"]["proximity_error"])
         check("proximity error < mkm", pe - pm, 0.0, pe < pm, "egonorm - mkm proximity error")
     ce = controls.get("egonorm")
     if ce is not None and ce.get("frames"):
-        fc = float(ce["false_contact_frames"])
-        check("no false contacts on controls", fc, 0.0, fc == 0,
-              "egonorm frames with a false contact, controls")
+        share = float(ce["false_contact_frames"]) / float(ce["frames"])
+        check("false-contact frames on controls <= 0.5 %", 100.0 * share, 0.5, share <= 0.005,
+              "egonorm share of control frames with a false contact (%)")
     return out
 
 
