@@ -29,7 +29,7 @@ test: setup
 
 lint: setup
 	$(VENV)/bin/ruff check egonorm_core server clients/python benchmarks
-	$(VENV)/bin/mypy egonorm_core server/egonorm_server
+	$(VENV)/bin/mypy egonorm_core server/egonorm_server server/egonorm_cli server/egonorm_eval
 
 bench: setup
 	$(VENV)/bin/egonorm bench core --quick

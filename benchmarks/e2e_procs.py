@@ -155,7 +155,7 @@ class ServerProcess:
         self.stderr_path = config.with_suffix(".stderr.txt")
         self._stderr = self.stderr_path.open("w")
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "egonorm_server.cli", "serve", "--config", str(config),
+            [sys.executable, "-m", "egonorm_cli", "serve", "--config", str(config),
              "--log-level", "warning"], stdout=subprocess.PIPE, stderr=self._stderr,
             stdin=subprocess.DEVNULL, text=True, env=_child_env(), cwd=str(config.parent),
             start_new_session=True)

@@ -3,13 +3,11 @@
 from __future__ import annotations
 
 import dataclasses
-from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
-if TYPE_CHECKING:
-    from .bvh import BvhClip
+from .bvh_clip import BvhClip
 
 _POS = ("Xposition", "Yposition", "Zposition")
 

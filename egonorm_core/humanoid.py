@@ -31,185 +31,21 @@ The map is found by structure first and names second, because names are ambiguou
    pair must agree with it; otherwise the names' sides are trusted.
 """
 
+
 from __future__ import annotations
 
 import re
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass, field
-from types import MappingProxyType
 
 import numpy as np
 from numpy.typing import NDArray
 
+from .humanoid_map import CANONICAL, REQUIRED, HumanoidMap, HumanoidMapError, canonical_parent
+from .humanoid_names import _NOT_PREFIX, _ROLE_NAMES, _TORSO_NAMES, _analyse, _score, _tokens
 from .skeleton import Skeleton
-
-CANONICAL: tuple[str, ...] = (
-    "hips", "spine", "chest", "upperChest", "neck", "head",
-    "leftShoulder", "leftUpperArm", "leftLowerArm", "leftHand",
-    "rightShoulder", "rightUpperArm", "rightLowerArm", "rightHand",
-    "leftUpperLeg", "leftLowerLeg", "leftFoot", "leftToes",
-    "rightUpperLeg", "rightLowerLeg", "rightFoot", "rightToes",
-)
-
-REQUIRED: frozenset[str] = frozenset(
-    ["hips", "spine", "head"]
-    + [s + p for s in ("left", "right")
-       for p in ("UpperArm", "LowerArm", "Hand", "UpperLeg", "LowerLeg", "Foot")])
-
-_VRM_PARENT: dict[str, str | None] = {
-    "hips": None, "spine": "hips", "chest": "spine", "upperChest": "chest",
-    "neck": "upperChest", "head": "neck"} | {
-    s + part: (parent if parent in ("upperChest", "hips") else s + parent)
-    for s in ("left", "right") for part, parent in (
-        ("Shoulder", "upperChest"), ("UpperArm", "Shoulder"), ("LowerArm", "UpperArm"),
-        ("Hand", "LowerArm"), ("UpperLeg", "hips"), ("LowerLeg", "UpperLeg"),
-        ("Foot", "LowerLeg"), ("Toes", "Foot"))}
 
 _SEEDS = ("head", "leftHand", "rightHand", "leftFoot", "rightFoot", "hips")
 _LIMB_PARTS = ("Shoulder", "UpperArm", "LowerArm", "Hand", "UpperLeg", "LowerLeg", "Foot", "Toes")
-
-# Name vocabulary (cores are lower-case, side/noise/digits removed: "CC_Base_L_Upperarm" ->
-# side left, core "upperarm").
-_ROLE_NAMES: dict[str, dict[str, int]] = {
-    "hips": {"hips": 3, "hip": 3, "pelvis": 3},
-    "head": {"head": 3, "face": 1},
-    "hand": {"hand": 3, "wrist": 3},
-    "foot": {"foot": 3, "ankle": 3},
-    "toes": {"toe": 3, "toes": 3, "toebase": 3, "ball": 2},
-    "shoulder": {"clavicle": 3, "collar": 3, "shoulder": 2, "scapula": 2},
-    "upperArm": {"upperarm": 3, "uparm": 3, "arm": 2, "humerus": 3, "shldr": 3, "shoulder": 1},
-    "lowerArm": {"forearm": 3, "lowerarm": 3, "lowarm": 3, "elbow": 2, "radius": 3, "ulna": 2},
-    "upperLeg": {"upperleg": 3, "upleg": 3, "thigh": 3, "femur": 3, "hip": 1},
-    "lowerLeg": {"lowerleg": 3, "lowleg": 3, "leg": 2, "shin": 3, "calf": 3, "tibia": 3,
-                 "knee": 2},
-}
-_NOISE = frozenset({"cc", "base", "bip", "mixamorig", "def", "org", "jnt", "joint", "bone",
-                    "bn", "b", "j", "rl", "rig", "sk", "skel", "m", "c"})
-_HELPERS = frozenset({"twist", "roll", "share", "dummy", "nub", "end", "helper", "ik", "pole",
-                      "target", "adjust", "adj", "corrective", "ctrl", "control", "mch", "null",
-                      "sec", "socket", "prop", "weapon", "attach", "ref", "jiggle"})
-_FINGERS = frozenset({"thumb", "index", "middle", "mid", "ring", "pinky", "pinkie", "little",
-                      "finger", "fingers", "metacarpal", "carpal", "proximal", "intermediate",
-                      "distal", "knuckle"})
-_GLUED_STEMS = frozenset(
-    {w for names in _ROLE_NAMES.values() for w in names}
-    | _FINGERS | {"hipjoint", "toes", "buttock", "eye", "ear", "breast", "pectoral", "heel"})
-_NOT_PREFIX = _GLUED_STEMS | _NOISE | {"left", "right", "spine", "chest", "neck", "head",
-                                       "upper", "lower", "up", "low", "fore"}
-_TORSO_NAMES = frozenset({"spine", "chest", "upperchest"})
-_TOKEN_RE = re.compile(r"[A-Z]+(?=[A-Z][a-z])|[A-Z]?[a-z]+|[A-Z]+|\d+")
-
-
-class HumanoidMapError(ValueError):
-    """A canonical joint could not be mapped, or a map (or override) is inconsistent.
-
-    Attributes:
-        canonical: the first canonical joint at fault (``""`` if none in particular).
-        missing: every required canonical joint that could not be mapped.
-        joint_names: the skeleton's joint names (also listed in the message).
-    """
-
-    def __init__(self, message: str, canonical: str = "", missing: Iterable[str] = (),
-                 joint_names: Iterable[str] = ()) -> None:
-        self.canonical = canonical
-        self.missing = tuple(missing)
-        self.joint_names = tuple(joint_names)
-        if self.joint_names:
-            message += (f"\nskeleton joints ({len(self.joint_names)}): "
-                        + ", ".join(self.joint_names))
-        super().__init__(message)
-
-
-@dataclass(frozen=True)
-class HumanoidMap:
-    """Canonical joint name -> skeleton joint index, for the mapped canonical joints only."""
-
-    joints: Mapping[str, int] = field(default_factory=dict)
-
-    def __post_init__(self) -> None:
-        unknown = [k for k in self.joints if k not in CANONICAL]
-        if unknown:
-            raise KeyError(f"unknown canonical joint(s) {unknown}; valid: {', '.join(CANONICAL)}")
-        ordered = {c: int(self.joints[c]) for c in CANONICAL if c in self.joints}
-        object.__setattr__(self, "joints", MappingProxyType(ordered))
-
-    def __contains__(self, canonical: object) -> bool:
-        return canonical in self.joints
-
-    def index(self, canonical: str) -> int:
-        """Skeleton index of ``canonical``; the KeyError lists what is mapped."""
-        try:
-            return self.joints[canonical]
-        except KeyError:
-            what = "not mapped" if canonical in CANONICAL else "not a canonical joint"
-            raise KeyError(f"{canonical!r} is {what}; mapped: {', '.join(self.joints)}") from None
-
-    def get(self, canonical: str, default: int = -1) -> int:
-        """Skeleton index of ``canonical``, or ``default`` when it is not mapped."""
-        return self.joints.get(canonical, default)
-
-    def as_array(self) -> NDArray[np.int32]:
-        """int32 ``(len(CANONICAL),)`` skeleton indices in :data:`CANONICAL` order, -1 unmapped."""
-        return np.array([self.get(c) for c in CANONICAL], dtype=np.int32)
-
-    def names(self, skeleton: Skeleton) -> dict[str, str]:
-        """Canonical name -> joint name on ``skeleton``."""
-        return {c: skeleton.names[j] for c, j in self.joints.items()}
-
-
-def canonical_parent(name: str, humanoid: HumanoidMap) -> str | None:
-    """Nearest mapped canonical ancestor of ``name`` in the VRM hierarchy (None for hips)."""
-    if name not in _VRM_PARENT:
-        raise KeyError(f"{name!r} is not a canonical joint; valid: {', '.join(CANONICAL)}")
-    p = _VRM_PARENT[name]
-    while p is not None and p not in humanoid.joints:
-        p = _VRM_PARENT[p]
-    return p
-
-
-@dataclass(frozen=True)
-class _Name:
-    side: str  # "left", "right" or ""
-    core: str
-    number: int | None
-    helper: bool
-    finger: bool
-
-
-def _tokens(name: str) -> list[str]:
-    return [t.lower() for t in _TOKEN_RE.findall(re.split(r"[:|]", name)[-1])]
-
-
-def _analyse(name: str, prefix: str = "") -> _Name:
-    """Split a joint name into side, core word, trailing number and helper/finger flags.
-
-    ``prefix`` is a rig-wide leading word to ignore (MotionBuilder's ``Character1_``).
-    """
-    toks = _tokens(name)
-    if toks and toks[0] == prefix:
-        del toks[0]
-    side = ""
-    for i, t in enumerate(toks):
-        if t in ("left", "l", "right", "r"):
-            side = "left" if t[0] == "l" else "right"
-            del toks[i]
-            break
-    words = [t for t in toks if not t.isdigit() and t not in _NOISE]
-    if not side and words:
-        w = words[0]
-        for pre, s in (("left", "left"), ("right", "right"), ("l", "left"), ("r", "right")):
-            rest = w[len(pre):]
-            if w.startswith(pre) and (rest in _GLUED_STEMS or (len(pre) > 1 and rest)):
-                side, words[0] = s, rest
-                break
-    digits = [t for t in toks if t.isdigit()]
-    helper = any(t in _HELPERS or "twist" in t or t.endswith(("roll", "nub")) for t in words)
-    return _Name(side, "".join(words), int(digits[-1]) if digits else None, helper,
-                 any(t in _FINGERS for t in words))
-
-
-def _score(info: _Name, role: str) -> int:
-    return _ROLE_NAMES[role].get(info.core, 0)
 
 
 class _Mapper:
@@ -551,3 +387,7 @@ def find_humanoid_map(skeleton: Skeleton,
             "overrides in the character file\n" + "\n".join(lines), first, missing, names)
     mapper.validate(result, {c for c, j in fixed.items() if j is not None})
     return HumanoidMap(result)
+
+
+__all__ = ["CANONICAL", "REQUIRED", "HumanoidMap", "HumanoidMapError", "canonical_parent",
+           "find_humanoid_map"]

@@ -72,7 +72,7 @@ class ServerProcess:
     def __init__(self, config: Path, port: int | None = None) -> None:
         self.log = config.with_suffix(f".{port or 0}.log")
         self._err = open(self.log, "w", encoding="utf-8")  # closed in stop()
-        cmd = [sys.executable, "-m", "egonorm_server.cli", "serve", "--config", str(config)]
+        cmd = [sys.executable, "-m", "egonorm_cli", "serve", "--config", str(config)]
         if port is not None:
             cmd += ["--port", str(port)]
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=self._err, text=True,

@@ -27,8 +27,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from egonorm_cli.cli import build_parser, main
 from egonorm_server.characters import load_character, performer_from_clip
-from egonorm_server.cli import build_parser, main
 
 from egonorm_core.bvh import clip_to_motion, read_bvh
 from egonorm_core.fk import forward
@@ -65,7 +65,7 @@ class ServerProcess:
         self.log = config.with_suffix(".log")
         self._err = open(self.log, "w", encoding="utf-8")  # closed in stop()
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "egonorm_server.cli", "serve", "--config", str(config)],
+            [sys.executable, "-m", "egonorm_cli", "serve", "--config", str(config)],
             stdout=subprocess.PIPE, stderr=self._err, text=True, cwd=config.parent)
         lines: queue.Queue[str] = queue.Queue()
         assert self.proc.stdout is not None
@@ -178,7 +178,7 @@ def test_recording_equals_offline_retarget(replay_once: ServerProcess, tmp_path:
 def test_ctrl_c_leaves_valid_files(looping: ServerProcess, tmp_path: Path) -> None:
     rec = tmp_path / "rec"
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    proc = subprocess.Popen([sys.executable, "-m", "egonorm_server.cli", "client",
+    proc = subprocess.Popen([sys.executable, "-m", "egonorm_cli", "client",
                              looping.url, "--record", str(rec), "--avatars", "ogre"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     log = rec / "ogre.frames.tsv"

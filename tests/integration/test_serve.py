@@ -19,7 +19,7 @@ from pathlib import Path
 import msgpack
 import numpy as np
 import pytest
-from egonorm_server import cmd_calibrate
+from egonorm_cli import cmd_calibrate
 from egonorm_server.app import App
 from egonorm_server.calibration import calibration_path, token_path
 from egonorm_server.config import load_config
@@ -65,7 +65,7 @@ path = "takes/ogre.bvh"
 def start_server(cfg: Path) -> tuple[subprocess.Popen[str], int]:
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     env.pop("EGONORM_HOST", None)
-    proc = subprocess.Popen([sys.executable, "-m", "egonorm_server.cli", "serve", "--config",
+    proc = subprocess.Popen([sys.executable, "-m", "egonorm_cli", "serve", "--config",
                              str(cfg), "--log-level", "warning"], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, env=env, cwd=str(cfg.parent))
     assert proc.stdout is not None

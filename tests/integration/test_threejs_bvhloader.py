@@ -21,8 +21,8 @@ from typing import Any
 
 import numpy as np
 import pytest
+from egonorm_cli.cli import main
 from egonorm_server.characters import load_character, performer_from_clip
-from egonorm_server.cli import main
 
 from egonorm_core.bvh import clip_to_motion, read_bvh
 from egonorm_core.bvh_write import depth_first_order

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from egonorm_cli.cli import main
 from egonorm_server.characters import load_character, performer_from_clip
-from egonorm_server.cli import main
 
 from egonorm_core.bvh import clip_to_motion, read_bvh
 from egonorm_core.retarget import Retargeter, world_positions

@@ -172,7 +172,7 @@ def test_overrides_are_checked_again() -> None:
 
 
 def test_serve_host_from_environment(monkeypatch: pytest.MonkeyPatch) -> None:
-    from egonorm_server import cmd_serve
+    from egonorm_cli import cmd_serve
 
     args = argparse.Namespace(config=default_config_path(), host=None, port=None)
     monkeypatch.delenv("EGONORM_TOKEN", raising=False)

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
-from egonorm_server.cmd_serve import HOST_ENV
+from egonorm_cli.cmd_serve import HOST_ENV
 from egonorm_server.config import TOKEN_ENV
 
 from benchmarks.warmup import cache_files

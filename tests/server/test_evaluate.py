@@ -10,10 +10,11 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from egonorm_server import cmd_evaluate
-from egonorm_server.cli import main
+from egonorm_cli.cli import main
+from egonorm_eval import clips as clips_mod
+from egonorm_eval import overrides
+from egonorm_eval.evaluate import COLUMNS
 from egonorm_server.errors import UserError
-from egonorm_server.evaluate import COLUMNS
 
 from egonorm_core.bvh import read_bvh, write_bvh
 
@@ -151,10 +152,8 @@ def test_sweep(clip_dir: Path, tmp_path: Path) -> None:
     assert not list(tmp_path.glob("*.png"))
 
 
-def test_default_clips_fall_back_to_bundled(monkeypatch: pytest.MonkeyPatch,
-                                            tmp_path: Path) -> None:
-    monkeypatch.setattr(cmd_evaluate, "MOCAP_DIR", tmp_path / "absent")
-    clips, note = cmd_evaluate.default_clips()
+def test_default_clips_fall_back_to_bundled(tmp_path: Path) -> None:
+    clips, note = clips_mod.default_clips(tmp_path / "absent")
     assert "not found" in note and "bundled" in note
     assert {c.name for c in clips} == {"cmu_143_35_macarena", "cmu_74_12_thinker",
                                        "cmu_141_18_peekaboo"}
@@ -164,20 +163,20 @@ def test_default_clips_fall_back_to_bundled(monkeypatch: pytest.MonkeyPatch,
 def test_manifest_kinds_and_calibration(tmp_path: Path) -> None:
     (tmp_path / "MANIFEST.tsv").write_text(
         MANIFEST_HEAD + "a.bvh\tyes\tyes\tx\nb.bvh\tno\tno\ty\nc.bvh\tnear\tcheck\tz\n")
-    man = cmd_evaluate.read_manifest(tmp_path)
+    man = clips_mod.read_manifest(tmp_path)
     assert [(s.kind, s.calibration) for s in man.values()] == [
         ("contact", 0), ("control", "auto"), ("near", "auto")]
 
 
 def test_bad_options() -> None:
     with pytest.raises(UserError, match="importance_power"):
-        cmd_evaluate.parse_settings(["bogus=1"])
+        overrides.parse_settings(["bogus=1"])
     with pytest.raises(UserError, match="expected a float"):
-        cmd_evaluate.parse_settings(["proximity_eps=abc"])
-    assert cmd_evaluate.parse_settings(["sweep=false", "swivel_steps=3"]) == {
+        overrides.parse_settings(["proximity_eps=abc"])
+    assert overrides.parse_settings(["sweep=false", "swivel_steps=3"]) == {
         "sweep": False, "swivel_steps": 3}
-    assert cmd_evaluate.parse_sweep(["proximity_eps=0.005,0.01"]) == {
+    assert overrides.parse_sweep(["proximity_eps=0.005,0.01"]) == {
         "proximity_eps": [0.005, 0.01]}
     with pytest.raises(UserError):
-        cmd_evaluate.parse_sweep(["proximity_eps="])
+        overrides.parse_sweep(["proximity_eps="])
     assert main(["evaluate", "--out", "/tmp/x", "--targets", "nobody"]) == 2

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from egonorm_server.cli import main
+from egonorm_cli.cli import main
 from egonorm_server.frames import Frame
 from egonorm_server.ingest import (
     AxisBinaryDecoder,

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import argparse
 
-from egonorm_core.character import proportions_of
+from egonorm_server.characters import list_characters, load_character
 
-from .characters import list_characters, load_character
+from egonorm_core.character import proportions_of
 
 NAME = "characters"
 HELP = "list the avatars in configs/characters with their key proportions"

@@ -12,14 +12,14 @@ import importlib
 import sys
 from collections.abc import Sequence
 
+from egonorm_server.characters import CharacterFileError
+from egonorm_server.errors import UserError
+
 from egonorm_core.body import BodyParamsError
 from egonorm_core.bvh import BvhError
 from egonorm_core.character import CharacterError
 from egonorm_core.humanoid import HumanoidMapError
 from egonorm_core.skeleton import SkeletonError
-
-from .characters import CharacterFileError
-from .errors import UserError
 
 #: errors a user can fix: printed as one line, exit status 2
 USER_ERRORS = (UserError, BvhError, HumanoidMapError, SkeletonError, CharacterError,
@@ -39,9 +39,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub.required = True
     for name in COMMANDS:
         try:
-            mod = importlib.import_module(f"egonorm_server.cmd_{name}")
+            mod = importlib.import_module(f"egonorm_cli.cmd_{name}")
         except ModuleNotFoundError as exc:
-            if exc.name == f"egonorm_server.cmd_{name}":
+            if exc.name == f"egonorm_cli.cmd_{name}":
                 continue
             raise
         p = sub.add_parser(mod.NAME, help=mod.HELP, description=mod.HELP)

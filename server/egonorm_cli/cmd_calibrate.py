@@ -15,9 +15,9 @@ import urllib.parse
 import urllib.request
 from pathlib import Path
 
-from .calibration import read_token_file, token_path
-from .config import TOKEN_ENV, default_config_path
-from .errors import UserError
+from egonorm_server.calibration import read_token_file, token_path
+from egonorm_server.config import TOKEN_ENV, default_config_path
+from egonorm_server.errors import UserError
 
 NAME = "calibrate"
 HELP = "re-capture a performer's calibration pose on a running server"

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import importlib
 
-from .errors import UserError
+from egonorm_server.errors import UserError
 
 NAME = "bench"
 HELP = "run a benchmark (core: per-frame cost; e2e: datagram-to-client latency)"

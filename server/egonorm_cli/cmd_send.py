@@ -32,17 +32,16 @@ from pathlib import Path
 from urllib.parse import urlsplit
 
 import numpy as np
+from egonorm_server.errors import UserError
+from egonorm_server.ingest.axis import AxisLayout, encode_axis_binary, encode_axis_string
+from egonorm_server.ingest.native import encode_frame, encode_skeleton
+from egonorm_server.ingest.vmc import HUMAN_BODY_BONES, encode_vmc
 
 from egonorm_core import quat
 from egonorm_core.bvh import clip_to_motion, read_bvh, write_bvh
 from egonorm_core.fk import fk_frames_into
 from egonorm_core.humanoid import find_humanoid_map
 from egonorm_core.skeleton import Motion
-
-from .errors import UserError
-from .ingest.axis import AxisLayout, encode_axis_binary, encode_axis_string
-from .ingest.native import encode_frame, encode_skeleton
-from .ingest.vmc import HUMAN_BODY_BONES, encode_vmc
 
 NAME = "send"
 HELP = "Play a BVH file as live mocap traffic over UDP (native, Axis Neuron or VMC format)."

@@ -23,6 +23,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from egonorm_cli.progress import Progress
+from egonorm_server.characters import load_character, performer_from_clip
+from egonorm_server.errors import UserError
 
 from egonorm_core.bvh import clip_to_motion, read_bvh
 from egonorm_core.character import Character, proportions_of
@@ -42,10 +45,6 @@ from egonorm_core.metrics import (
 )
 from egonorm_core.retarget import Retargeter
 from egonorm_core.skeleton import Motion
-
-from .characters import load_character, performer_from_clip
-from .errors import UserError
-from .progress import Progress
 
 CONTACT_KINDS = ("contact", "near")
 #: Avatars whose height-normalised proportions differ at least this much count as "different".

@@ -20,7 +20,7 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 import matplotlib
 
@@ -35,12 +35,23 @@ from egonorm_core.metrics import (  # noqa: E402
     HAND_REGIONS,
     REGION_GROUP,
     MetricSettings,
+    PerformerFrames,
     PosedBody,
     penetration_depths,
 )
 
-if TYPE_CHECKING:
-    from .evaluate import ClipData
+
+class ClipData(Protocol):
+    """What the figures read of one evaluated clip (``evaluate.ClipData`` has it): the
+    performer's frames and, per (avatar, method), the posed body with its (F, 2, R)
+    hand-region distances."""
+
+    @property
+    def frames(self) -> PerformerFrames: ...
+
+    @property
+    def bodies(self) -> dict[tuple[str, str], tuple[PosedBody, np.ndarray]]: ...
+
 
 COLORS = {"performer": "black", "egonorm": "tab:green", "copy": "tab:red", "mkm": "tab:blue",
           "rd": "tab:orange"}

@@ -7,12 +7,13 @@ import sys
 import time
 from pathlib import Path
 
+from egonorm_server.characters import load_character, performer_from_clip
+from egonorm_server.errors import UserError
+
 from egonorm_core.bvh import clip_to_motion, motion_to_clip, read_bvh, write_bvh
 from egonorm_core.methods import DEFAULT_METHOD, METHODS
 from egonorm_core.retarget import Retargeter
 
-from .characters import load_character, performer_from_clip
-from .errors import UserError
 from .progress import Progress
 
 NAME = "retarget"

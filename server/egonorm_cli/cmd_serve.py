@@ -16,12 +16,12 @@ import signal
 import sys
 from pathlib import Path
 
-from egonorm_core.character import CharacterError
+from egonorm_server.app import App
+from egonorm_server.characters import CharacterFileError
+from egonorm_server.config import Config, default_config_path, load_config
+from egonorm_server.errors import UserError
 
-from .app import App
-from .characters import CharacterFileError
-from .config import Config, default_config_path, load_config
-from .errors import UserError
+from egonorm_core.character import CharacterError
 
 NAME = "serve"
 HELP = "run the live server: sources -> retargeting -> WebSocket viewer, VMC, BVH"

@@ -17,9 +17,8 @@ from typing import TextIO
 
 from egonorm_client.client import ClientError, Session
 from egonorm_client.client import run as run_client
-
-from .config import TOKEN_ENV
-from .errors import UserError
+from egonorm_server.config import TOKEN_ENV
+from egonorm_server.errors import UserError
 
 NAME = "client"
 HELP = "subscribe to a running server: live status, record avatars to BVH"
