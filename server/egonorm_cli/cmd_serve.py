@@ -4,6 +4,10 @@ The bind host is, in order of precedence: ``--host``, the environment variable
 ``EGONORM_HOST`` (for containers), ``[server] host``. A non-loopback host needs a token
 (``[server] token`` or ``EGONORM_TOKEN``). SIGINT and SIGTERM stop the server gracefully:
 sources stop, recordings are closed with their final frame count.
+
+``--check`` reads and checks the configuration (files, ports, characters, settings; see
+:mod:`egonorm_server.config_check`) without starting: it prints one line per problem on
+stderr and exits 2, or a summary on stdout and exits 0.
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ from pathlib import Path
 from egonorm_server.app import App
 from egonorm_server.characters import CharacterFileError
 from egonorm_server.config import Config, default_config_path, load_config
+from egonorm_server.config_check import check_config
 from egonorm_server.errors import UserError
 
 from egonorm_core.character import CharacterError
@@ -38,6 +43,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--port", type=int, default=None, help="TCP port (0: any free port)")
     p.add_argument("--log-level", default="info",
                    choices=("debug", "info", "warning", "error"), help="logging level")
+    p.add_argument("--check", action="store_true",
+                   help="check the configuration (files, ports, characters, settings) and "
+                        "exit: 0 when it is fine, 2 with one line per problem")
 
 
 def resolve(args: argparse.Namespace) -> Config:
@@ -81,8 +89,33 @@ async def serve(cfg: Config) -> int:
     return 0
 
 
+def check(args: argparse.Namespace) -> int:
+    """``--check``: report every problem of the configuration; 0 when there is none."""
+    where = str(args.config)
+    try:
+        cfg = resolve(args)
+    except UserError as e:
+        print(str(e).splitlines()[0], file=sys.stderr)
+        return 2
+    res = check_config(cfg)
+    for line in res.problems:
+        print(f"{where}: {line}", file=sys.stderr)
+    for line in res.notes:
+        print(f"{where}: note: {line}")
+    if not res.ok:
+        print(f"{where}: {len(res.problems)} problem(s)", file=sys.stderr)
+        return 2
+    host, port = cfg.server.host, cfg.server.port
+    print(f"{where}: ok: {len(cfg.performers)} performer(s), {len(cfg.avatars)} avatar(s), "
+          f"{len(cfg.outputs)} output(s); the viewer would be at "
+          f"http://{host if ':' not in host else f'[{host}]'}:{port}/")
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
-    """Start the server in the foreground."""
+    """Start the server in the foreground (or only check its configuration)."""
+    if args.check:
+        return check(args)
     cfg = resolve(args)
     logging.basicConfig(level=getattr(logging, args.log_level.upper()), stream=sys.stderr,
                         format="%(asctime)s %(name)s %(levelname)s: %(message)s")
