@@ -49,6 +49,7 @@ from .metrics import Metrics
 from .outputs import BvhRecorder, VmcSender
 from .pipeline import PerformerRuntime, Pipeline, performer_stream
 from .protocol import avatar_info, encode_hello, performer_info
+from .source_watch import watch
 from .tasks import cancel_and_wait
 
 log = logging.getLogger("egonorm.app")
@@ -227,6 +228,7 @@ class App:
             self.sources[name] = src
             self.metrics.source_stale.set_function(_stale_reader(src), name)
         self.metrics.collectors.append(self._collect)
+        self._tasks.append(asyncio.create_task(watch(self.sources), name="source-watch"))
 
     def _replay_motion(self, p: PerformerConfig, s: ReplaySourceConfig) -> Motion:
         clip = self._clips[p.name] if s.file == p.skeleton else read_bvh(s.file)
