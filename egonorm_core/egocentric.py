@@ -45,6 +45,10 @@ P_FAR_END = 13
 #: appended by the pair tables: avatar / performer height, 1 / performer height [1/m]
 P_HRATIO = 14
 P_INV_HEIGHT = 15
+#: 4 values each: per effector, the gap of its surface to the floor in the calibration
+#: pose (0 for hands) of the performer and of the avatar [m]
+P_FLOOR_GAP_S = 16
+P_FLOOR_GAP_T = 20
 
 _TINY = 1e-12
 CONTACT_EPS = 1e-9
@@ -246,7 +250,10 @@ def encode_into(G: NDArray[np.float64], P: NDArray[np.float64], fcorr: NDArray[n
             # the component, |v| - r_e, so the avatar's own effector radius is added back
             if vn > CONTACT_EPS:
                 hx, hy, hz = vx / vn, vy / vn, vz / vn
-                vlen[e, k] = (vn - surf * eff_r[e]) / tau_k
+                # the floor's gap counts from the standing gap of the calibration pose, so
+                # the performer's stance maps onto the avatar's own stance
+                rest = params[P_FLOOR_GAP_S + e] if typ == COMP_FLOOR else 0.0
+                vlen[e, k] = (vn - surf * eff_r[e] - surf * rest) / tau_k
             else:
                 hx, hy, hz = 0.0, 0.0, 0.0
                 vlen[e, k] = 0.0
@@ -304,7 +311,7 @@ def decode_effector(e: int, G: NDArray[np.float64], P: NDArray[np.float64],
                     vloc: NDArray[np.float64], vlen: NDArray[np.float64],
                     coef: NDArray[np.float64], tau: NDArray[np.float64],
                     lam: NDArray[np.float64], normalized: bool, tfloor: float,
-                    radd: float) -> tuple[float, float, float]:
+                    radd: float, fadd: float) -> tuple[float, float, float]:
     """Target position of effector ``e`` on the avatar (METHOD.md §3, Eq. 4).
 
     ``G``/``P``/``verts``/``tri_frames`` describe the avatar's current pose, ``seg_len`` its
@@ -312,7 +319,9 @@ def decode_effector(e: int, G: NDArray[np.float64], P: NDArray[np.float64],
     (the inverse rest-alignment rotation). With ``normalized`` False the stored vectors are
     used unnormalized (``v' = v``, method ``rd``). ``tfloor`` is the encoder's tau floor;
     ``radd`` the effector radius added back to the stored length (the avatar's, or for
-    ``rd`` the performer's; 0 without the surface-gap setting): |v'| = radd + tau' * vlen.
+    ``rd`` the performer's; 0 without the surface-gap setting): |v'| = radd + tau' * vlen;
+    for the floor also ``fadd``, the standing gap of the calibration pose (the avatar's, for
+    ``rd`` the performer's) that the encoder subtracted.
     Returns p*_e = sum_k lam_k (x'_k + v'_k) [m].
     """
     je = eff[e]
@@ -353,7 +362,8 @@ def decode_effector(e: int, G: NDArray[np.float64], P: NDArray[np.float64],
         else:
             tp = tau[e, k]
         lk = lam[e, k]
-        ln = radd + tp * vlen[e, k] if (hx != 0.0 or hy != 0.0 or hz != 0.0) else 0.0
+        add = radd + fadd if typ == COMP_FLOOR else radd
+        ln = add + tp * vlen[e, k] if (hx != 0.0 or hy != 0.0 or hz != 0.0) else 0.0
         ox += lk * (xx + ln * wx)
         oy += lk * (xy + ln * wy)
         oz += lk * (xz + ln * wz)

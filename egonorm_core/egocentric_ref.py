@@ -98,8 +98,9 @@ def _qmul(a: NDArray, b: NDArray) -> NDArray:
 def encode_ref(e: int, G: NDArray, P: NDArray, verts: NDArray, tris: NDArray, caps: NDArray,
                cap_r: NDArray, floor_h: float, eff: int, eff_r: float, comps: NDArray,
                paths: list[list[int]], power: float, eps: float, ofloor: float,
-               tfloor: float, surface_gap: bool = True) -> RefEncoding:
-    """Encode effector joint ``eff`` against components ``comps`` (K, 2: type, index)."""
+               tfloor: float, surface_gap: bool = True, floor_rest: float = 0.0) -> RefEncoding:
+    """Encode effector joint ``eff`` against components ``comps`` (K, 2: type, index);
+    ``floor_rest`` is the standing gap [m] subtracted from the floor's gap."""
     k_n = len(comps)
     lmax = max(len(p) for p in paths)
     out = RefEncoding(np.zeros((k_n, 3)), np.zeros((k_n, 3)), np.zeros((k_n, 3)),
@@ -138,7 +139,8 @@ def encode_ref(e: int, G: NDArray, P: NDArray, verts: NDArray, tris: NDArray, ca
         tau = max(float(lens @ c), tfloor * float(lens.sum()), 1e-12)
         out.tau[k] = tau
         h = v / vn if vn > 1e-9 else np.zeros(3)
-        out.vlen[k] = (vn - (eff_r if surface_gap else 0.0)) / tau if vn > 1e-9 else 0.0
+        off = (eff_r + (floor_rest if kind == COMP_FLOOR else 0.0)) if surface_gap else 0.0
+        out.vlen[k] = (vn - off) / tau if vn > 1e-9 else 0.0
         if kind == COMP_TRI:
             fr = _tri_frame(verts, tris[idx])
             out.vloc[k] = fr @ h
@@ -159,9 +161,10 @@ def encode_ref(e: int, G: NDArray, P: NDArray, verts: NDArray, tris: NDArray, ca
 def decode_ref(enc: RefEncoding, G: NDArray, P: NDArray, fcorr: NDArray, verts: NDArray,
                tris: NDArray, caps: NDArray, cap_r: NDArray, floor_h: float, eff: int,
                comps: NDArray, paths: list[list[int]], normalized: bool = True,
-               tfloor: float = 0.05, radd: float = 0.0) -> NDArray:
+               tfloor: float = 0.05, radd: float = 0.0, fadd: float = 0.0) -> NDArray:
     """Target position (3,) of the effector on the posed avatar (Eq. 4, weighted);
-    ``radd`` is the effector radius added back with the surface-gap setting."""
+    ``radd`` is the effector radius added back with the surface-gap setting, ``fadd`` the
+    avatar's standing gap added back for the floor."""
     out = np.zeros(3)
     for k, (kind, idx) in enumerate(comps):
         x = ref_point(kind, idx, G, P, fcorr, verts, tris, caps, cap_r, floor_h, enc.ref[k],
@@ -177,6 +180,7 @@ def decode_ref(enc: RefEncoding, G: NDArray, P: NDArray, fcorr: NDArray, verts: 
             w = to_matrix(_qmul(G[caps[idx][0]], fcorr[caps[idx][0]])) @ enc.vloc[k]
         else:
             w = enc.vloc[k]
-        length = radd + tau * enc.vlen[k] if np.any(enc.vloc[k] != 0) else 0.0
+        add = radd + (fadd if kind == COMP_FLOOR else 0.0)
+        length = add + tau * enc.vlen[k] if np.any(enc.vloc[k] != 0) else 0.0
         out += enc.lam[k] * (x + length * w)
     return out

@@ -31,6 +31,8 @@ from .egocentric import (
     P_FAR_END,
     P_FAR_START,
     P_FLAG,
+    P_FLOOR_GAP_S,
+    P_FLOOR_GAP_T,
     P_HRATIO,
     P_INV_HEIGHT,
     decode_effector,
@@ -333,7 +335,9 @@ def solve_frame(src_G: NDArray[np.float64], src_P: NDArray[np.float64],
                                          limbs_t[:, 2], ncomp, ctype, cidx, plen, pseg,
                                          seg_len_t, ref, rloc, vloc, vlen, coef, tau, lam,
                                          flag != FLAG_RD, params[3],
-                                         surf * (eff_r_s[e] if flag == FLAG_RD else eff_r_t[e]))
+                                         surf * (eff_r_s[e] if flag == FLAG_RD else eff_r_t[e]),
+                                         surf * params[(P_FLOOR_GAP_S if flag == FLAG_RD
+                                                        else P_FLOOR_GAP_T) + e])
             # far from every component the performer's own limb directions: blend towards
             # the copy pose as the performer's gap grows from far0 to far1 (of its height)
             a = _far_weight(egap[e] * inv_hs, far0, far1)
@@ -526,6 +530,16 @@ class PairTables:
                  a["tau"], a["lam"], a["targets"], self.encode)
 
 
+def _standing_gaps(ch: Character, limbs: NDArray[np.int32]) -> NDArray[np.float64]:
+    """(4,) gap [m] of each foot's surface to the floor in the calibration pose (hands 0)."""
+    _, pos = ch.rest_world()
+    out = np.zeros(4)
+    for e in (2, 3):
+        out[e] = max(float(pos[limbs[e, 2], 1]) - ch.body.floor_height - ch.body.foot_radius,
+                     0.0)
+    return out
+
+
 def _inverse_map(ch: Character) -> dict[int, str]:
     return {int(j): n for n, j in ch.humanoid.joints.items()}
 
@@ -646,7 +660,10 @@ def build_pair_tables(source: Character, target: Character, settings: MethodSett
         "other_arm": np.array([int(r) in (region_index["leftUpperArm"],
                                           region_index["leftLowerArm"])
                                for r in bs.cap_region], dtype=np.int32),
-        "params": np.append(settings.as_array(method), [bt.height / bs.height, 1.0 / bs.height]),
+        "params": np.concatenate([settings.as_array(method),
+                                  [bt.height / bs.height, 1.0 / bs.height],
+                                  _standing_gaps(source, limbs_s),
+                                  _standing_gaps(target, limbs_t)]),
         "ref": np.zeros((4, kmax, 3)), "rloc": np.zeros((4, kmax, 3)),
         "vloc": np.zeros((4, kmax, 3)), "vlen": np.zeros((4, kmax)),
         "coef": np.zeros((4, kmax, max(lmax - 1, 1))),

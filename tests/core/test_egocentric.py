@@ -94,7 +94,7 @@ def test_kernels_equal_numpy_reference(thinker, target: str) -> None:
                              perf.body.floor_height, int(a["limbs_s"][e, 2]), eff_r, comps,
                              paths, settings.importance_power, settings.proximity_eps,
                              settings.orientation_floor, settings.tau_floor,
-                             settings.surface_gap)
+                             settings.surface_gap, a["params"][eg.P_FLOOR_GAP_S + e])
             n = a["ncomp"][e]
             for name in ("ref", "vloc", "vlen", "tau", "lam"):
                 got = a[name][e, :n]
@@ -109,7 +109,8 @@ def test_kernels_equal_numpy_reference(thinker, target: str) -> None:
             want = decode_ref(ref, Gt, Pt, a["fcorr"], tgt_verts, tgt.body.tris, caps_t,
                               tgt.body.cap_radius, tgt.body.floor_height,
                               int(a["limbs_t"][e, 2]), comps, paths_t, True,
-                              settings.tau_floor, a["eff_r_t"][e])
+                              settings.tau_floor, a["eff_r_t"][e],
+                              a["params"][eg.P_FLOOR_GAP_T + e])
             frames_t = np.empty((tgt.body.tris.shape[0], 9))
             geo.triangle_frames_into(tgt_verts, tgt.body.tris.astype(np.int32), frames_t)
             seg_vec = np.empty_like(a["seg_vec"])
@@ -122,7 +123,8 @@ def test_kernels_equal_numpy_reference(thinker, target: str) -> None:
                                      a["limbs_t"][:, 2].copy(), a["ncomp"], a["ctype"],
                                      a["cidx"], a["plen"], a["pseg"], seg_len, a["ref"],
                                      a["rloc"], a["vloc"], a["vlen"], a["coef"], a["tau"],
-                                     a["lam"], True, settings.tau_floor, a["eff_r_t"][e])
+                                     a["lam"], True, settings.tau_floor, a["eff_r_t"][e],
+                                     a["params"][eg.P_FLOOR_GAP_T + e])
             assert np.allclose(np.array(got), want, atol=1e-9)
 
 
