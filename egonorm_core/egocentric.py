@@ -130,6 +130,14 @@ def reference_point(G: NDArray[np.float64], P: NDArray[np.float64], fcorr: NDArr
 
 
 @njit
+def _seg_param(qx: float, qy: float, qz: float, dx: float, dy: float, dz: float,
+               length: float) -> float:
+    """Parameter in [0, 1] of the projection of q (relative to the segment's start) on the
+    segment of unit direction d and ``length``."""
+    return min(max((qx * dx + qy * dy + qz * dz) / length, 0.0), 1.0)
+
+
+@njit
 def encode_into(G: NDArray[np.float64], P: NDArray[np.float64], fcorr: NDArray[np.float64],
                 verts: NDArray[np.float64], tris: NDArray[np.int32],
                 tri_frames: NDArray[np.float64],
@@ -144,7 +152,8 @@ def encode_into(G: NDArray[np.float64], P: NDArray[np.float64], fcorr: NDArray[n
                 vloc: NDArray[np.float64], vlen: NDArray[np.float64],
                 coef: NDArray[np.float64], tau: NDArray[np.float64],
                 lam: NDArray[np.float64], egap: NDArray[np.float64],
-                sgap: NDArray[np.float64]) -> None:
+                sgap: NDArray[np.float64], effseg: NDArray[np.float64],
+                hseg: NDArray[np.float64]) -> None:
     """Encode the performer's four effectors against their components (METHOD.md §2).
 
     Args:
@@ -163,8 +172,15 @@ def encode_into(G: NDArray[np.float64], P: NDArray[np.float64], fcorr: NDArray[n
         ref, rloc, vloc: (4, K, 3) outputs (vloc: unit direction of v in the component
             frame); vlen (4, K) normalized length; coef (4, K, L-1); tau, lam (4, K);
             egap (4,) the effector surface's smallest gap to any component [m];
-            sgap (4, K) the signed gap of the effector's surface to each component [m]
-            (negative inside a capsule or below the floor; unsigned for a triangle).
+            sgap (4, K) the signed gap of the effector *joint's* sphere to each component
+            [m] (negative inside a capsule or below the floor; unsigned for a triangle),
+            the relaxation's reference.
+        effseg: (4, 4) each effector's segment (hand bone, heel-to-toe): unit direction in
+            the effector joint's frame and length [m] (length 0: a point effector).
+        hseg: (4, K, 2) output: per component the segment parameter s in [0, 1] of the
+            effector point that relates to it (the segment point closest to the component,
+            found by one alternating projection from the joint) and c_h = |v_hat . d|, the
+            segment's own term of Eq. 2 (its length s * L joins the kinematic path).
     """
     surf = 1.0 if params[P_SURFACE] > 0.5 else 0.0
     power = params[P_POWER]
@@ -173,19 +189,35 @@ def encode_into(G: NDArray[np.float64], P: NDArray[np.float64], fcorr: NDArray[n
     tfloor = params[P_TAUFLOOR]
     for e in range(4):
         je = eff[e]
-        px, py, pz = P[je, 0], P[je, 1], P[je, 2]
+        wx0, wy0, wz0 = P[je, 0], P[je, 1], P[je, 2]
+        seg_l = effseg[e, 3]
+        dx, dy, dz = qrot_s(G[je, 0], G[je, 1], G[je, 2], G[je, 3],
+                            effseg[e, 0], effseg[e, 1], effseg[e, 2])
         wsum = 0.0
         gmin = 1e300
         for k in range(ncomp[e]):
             typ = ctype[e, k]
             idx = cidx[e, k]
             cosn = 1.0
-            raxis = 0.0
+            # the effector point: the joint, then along the segment towards the component
+            s_k = 0.0
             if typ == COMP_TRI:
                 a, b, c = tris[idx, 0], tris[idx, 1], tris[idx, 2]
-                u, v, w = closest_on_triangle(px, py, pz, verts[a, 0], verts[a, 1], verts[a, 2],
+                u, v, w = closest_on_triangle(wx0, wy0, wz0,
+                                              verts[a, 0], verts[a, 1], verts[a, 2],
                                               verts[b, 0], verts[b, 1], verts[b, 2],
                                               verts[c, 0], verts[c, 1], verts[c, 2])
+                if seg_l > 0.0:
+                    qx = u * verts[a, 0] + v * verts[b, 0] + w * verts[c, 0]
+                    qy = u * verts[a, 1] + v * verts[b, 1] + w * verts[c, 1]
+                    qz = u * verts[a, 2] + v * verts[b, 2] + w * verts[c, 2]
+                    s_k = _seg_param(qx - wx0, qy - wy0, qz - wz0, dx, dy, dz, seg_l)
+                px, py, pz = wx0 + s_k * seg_l * dx, wy0 + s_k * seg_l * dy, wz0 + s_k * seg_l * dz
+                if s_k > 0.0:
+                    u, v, w = closest_on_triangle(px, py, pz,
+                                                  verts[a, 0], verts[a, 1], verts[a, 2],
+                                                  verts[b, 0], verts[b, 1], verts[b, 2],
+                                                  verts[c, 0], verts[c, 1], verts[c, 2])
                 ref[e, k, 0] = u
                 ref[e, k, 1] = v
                 ref[e, k, 2] = w
@@ -194,11 +226,18 @@ def encode_into(G: NDArray[np.float64], P: NDArray[np.float64], fcorr: NDArray[n
                 xz = u * verts[a, 2] + v * verts[b, 2] + w * verts[c, 2]
             elif typ == COMP_CAP:
                 j0, j1 = cap_j0[idx], cap_j1[idx]
-                t, qx, qy, qz = capsule_point(P, j0, j1, px, py, pz)
+                t, qx, qy, qz = capsule_point(P, j0, j1, wx0, wy0, wz0)
+                # the joint's own sphere gap: the relaxation's reference
+                sgap[e, k] = math.sqrt((wx0 - qx) ** 2 + (wy0 - qy) ** 2 + (wz0 - qz) ** 2) \
+                    - cap_r[idx] - eff_r[e]
+                if seg_l > 0.0:
+                    s_k = _seg_param(qx - wx0, qy - wy0, qz - wz0, dx, dy, dz, seg_l)
+                px, py, pz = wx0 + s_k * seg_l * dx, wy0 + s_k * seg_l * dy, wz0 + s_k * seg_l * dz
+                if s_k > 0.0:
+                    t, qx, qy, qz = capsule_point(P, j0, j1, px, py, pz)
                 fw, fx, fy, fz = _frame_quat(G, fcorr, j0)
                 rx, ry, rz = px - qx, py - qy, pz - qz
                 rn = math.sqrt(rx * rx + ry * ry + rz * rz)
-                raxis = rn
                 if rn < 1e-9:
                     # on the axis: any radial direction; take the frame's first axis
                     rx, ry, rz = qrot_s(fw, fx, fy, fz, 1.0, 0.0, 0.0)
@@ -221,16 +260,17 @@ def encode_into(G: NDArray[np.float64], P: NDArray[np.float64], fcorr: NDArray[n
                 r = cap_r[idx] / rn
                 xx, xy, xz = qx + r * rx, qy + r * ry, qz + r * rz
             else:
+                sgap[e, k] = wy0 - floor_h - eff_r[e]
+                # the lowest point of the segment (the sole)
+                s_k = 1.0 if seg_l > 0.0 and dy < 0.0 else 0.0
+                px, py, pz = wx0 + s_k * seg_l * dx, wy0 + s_k * seg_l * dy, wz0 + s_k * seg_l * dz
                 xx, xy, xz = px, floor_h, pz
             vx, vy, vz = px - xx, py - xy, pz - xz
             vn = math.sqrt(vx * vx + vy * vy + vz * vz)
             gmin = min(gmin, vn - eff_r[e])
-            if typ == COMP_CAP:
-                sgap[e, k] = raxis - cap_r[idx] - eff_r[e]
-            elif typ == COMP_FLOOR:
-                sgap[e, k] = py - floor_h - eff_r[e]
-            else:
-                sgap[e, k] = vn - eff_r[e]
+            if typ == COMP_TRI:
+                sgap[e, k] = vn - eff_r[e]    # the mesh as a whole is the reference there
+            hseg[e, k, 0] = s_k
             # Eq. 2-3 over the kinematic path
             tau_k = 0.0
             slen = 0.0
@@ -243,6 +283,12 @@ def encode_into(G: NDArray[np.float64], P: NDArray[np.float64], fcorr: NDArray[n
                 dot = abs(vx * seg_vec[sg, 0] + vy * seg_vec[sg, 1] + vz * seg_vec[sg, 2])
                 coef[e, k, i] = dot * inv_vn * seg_inv[sg]
                 tau_k += dot * inv_vn
+            # the effector's own segment, from the joint to the effector point
+            hl = s_k * seg_l
+            hdot = abs(vx * dx + vy * dy + vz * dz) * inv_vn
+            hseg[e, k, 1] = hdot
+            tau_k += hl * hdot
+            slen += hl
             tau_k = max(tau_k, tfloor * slen, _TINY)
             tau[e, k] = tau_k
             # stored: the unit direction and the normalized length (Eq. 3); with the
@@ -311,7 +357,8 @@ def decode_effector(e: int, G: NDArray[np.float64], P: NDArray[np.float64],
                     vloc: NDArray[np.float64], vlen: NDArray[np.float64],
                     coef: NDArray[np.float64], tau: NDArray[np.float64],
                     lam: NDArray[np.float64], normalized: bool, tfloor: float,
-                    radd: float, fadd: float) -> tuple[float, float, float]:
+                    radd: float, fadd: float, effseg: NDArray[np.float64],
+                    hseg: NDArray[np.float64]) -> tuple[float, float, float]:
     """Target position of effector ``e`` on the avatar (METHOD.md §3, Eq. 4).
 
     ``G``/``P``/``verts``/``tri_frames`` describe the avatar's current pose, ``seg_len`` its
@@ -321,17 +368,24 @@ def decode_effector(e: int, G: NDArray[np.float64], P: NDArray[np.float64],
     ``radd`` the effector radius added back to the stored length (the avatar's, or for
     ``rd`` the performer's; 0 without the surface-gap setting): |v'| = radd + tau' * vlen;
     for the floor also ``fadd``, the standing gap of the calibration pose (the avatar's, for
-    ``rd`` the performer's) that the encoder subtracted.
+    ``rd`` the performer's) that the encoder subtracted. ``effseg`` (4, 4) is the avatar's
+    effector segments (direction in the joint frame, length), ``hseg`` the encoder's segment
+    parameters: each component's decoded point is the avatar's effector point at the same
+    s, and the joint's target is that point minus s * L' * d' (d' from the current pose).
     Returns p*_e = sum_k lam_k (x'_k + v'_k) [m].
     """
     je = eff[e]
     ex, ez = P[je, 0], P[je, 2]
+    seg_l = effseg[e, 3]
+    dx, dy, dz = qrot_s(G[je, 0], G[je, 1], G[je, 2], G[je, 3],
+                        effseg[e, 0], effseg[e, 1], effseg[e, 2])
     ox, oy, oz = 0.0, 0.0, 0.0
     # written without array views or helper calls in the loop: this is the hottest loop
     for k in range(ncomp[e]):
         typ = ctype[e, k]
         idx = cidx[e, k]
         hx, hy, hz = vloc[e, k, 0], vloc[e, k, 1], vloc[e, k, 2]
+        sl_k = hseg[e, k, 0] * seg_l
         if typ == COMP_TRI:
             a, b, c = tris[idx, 0], tris[idx, 1], tris[idx, 2]
             u, v, w = ref[e, k, 0], ref[e, k, 1], ref[e, k, 2]
@@ -348,7 +402,7 @@ def decode_effector(e: int, G: NDArray[np.float64], P: NDArray[np.float64],
             fw, fx, fy, fz = _frame_quat(G, fcorr, cap_j0[idx])
             wx, wy, wz = qrot_s(fw, fx, fy, fz, hx, hy, hz)
         else:
-            xx, xy, xz = ex, floor_h, ez
+            xx, xy, xz = ex + sl_k * dx, floor_h, ez + sl_k * dz
             wx, wy, wz = hx, hy, hz
         if normalized:
             # Eq. 4 with the same floor as the encoder's Eq. 3
@@ -358,15 +412,17 @@ def decode_effector(e: int, G: NDArray[np.float64], P: NDArray[np.float64],
                 sl = seg_len[pseg[e, k, i]]
                 slen += sl
                 tp += sl * coef[e, k, i]
+            tp += sl_k * hseg[e, k, 1]
+            slen += sl_k
             tp = max(tp, tfloor * slen, _TINY)
         else:
             tp = tau[e, k]
         lk = lam[e, k]
         add = radd + fadd if typ == COMP_FLOOR else radd
         ln = add + tp * vlen[e, k] if (hx != 0.0 or hy != 0.0 or hz != 0.0) else 0.0
-        ox += lk * (xx + ln * wx)
-        oy += lk * (xy + ln * wy)
-        oz += lk * (xz + ln * wz)
+        ox += lk * (xx + ln * wx - sl_k * dx)
+        oy += lk * (xy + ln * wy - sl_k * dy)
+        oz += lk * (xz + ln * wz - sl_k * dz)
     return ox, oy, oz
 
 

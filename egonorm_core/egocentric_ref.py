@@ -59,6 +59,8 @@ class RefEncoding:
     coef: NDArray
     tau: NDArray
     lam: NDArray
+    hs: NDArray | None = None     # (K,) segment parameter of the effector point
+    hc: NDArray | None = None     # (K,) |v_hat . d|, the segment's own Eq. 2 term
 
 
 def _tri_frame(verts: NDArray, tri: NDArray) -> NDArray:
@@ -98,17 +100,36 @@ def _qmul(a: NDArray, b: NDArray) -> NDArray:
 def encode_ref(e: int, G: NDArray, P: NDArray, verts: NDArray, tris: NDArray, caps: NDArray,
                cap_r: NDArray, floor_h: float, eff: int, eff_r: float, comps: NDArray,
                paths: list[list[int]], power: float, eps: float, ofloor: float,
-               tfloor: float, surface_gap: bool = True, floor_rest: float = 0.0) -> RefEncoding:
+               tfloor: float, surface_gap: bool = True, floor_rest: float = 0.0,
+               segment: NDArray | None = None) -> RefEncoding:
     """Encode effector joint ``eff`` against components ``comps`` (K, 2: type, index);
-    ``floor_rest`` is the standing gap [m] subtracted from the floor's gap."""
+    ``floor_rest`` is the standing gap [m] subtracted from the floor's gap; ``segment`` (4,)
+    the effector's segment (unit direction in the joint frame, length; None: a point)."""
     k_n = len(comps)
     lmax = max(len(p) for p in paths)
     out = RefEncoding(np.zeros((k_n, 3)), np.zeros((k_n, 3)), np.zeros((k_n, 3)),
                       np.zeros(k_n), np.zeros((k_n, lmax)), np.zeros(k_n), np.zeros(k_n))
     ident = np.tile([1.0, 0, 0, 0], (P.shape[0], 1))
-    p = P[eff]
+    out.hs, out.hc = np.zeros(k_n), np.zeros(k_n)
+    wrist = P[eff]
+    length = 0.0 if segment is None else float(segment[3])
+    d = to_matrix(G[eff]) @ (np.zeros(3) if segment is None else segment[:3])
+
+    def along(q: NDArray) -> float:
+        return float(np.clip((q - wrist) @ d / length, 0.0, 1.0)) if length > 0 else 0.0
+
     for k, (kind, idx) in enumerate(comps):
         cosn = 1.0
+        # the effector point: one projection of the joint's closest point onto the segment
+        if kind == COMP_TRI:
+            bary = closest_on_triangle_ref(wrist, *verts[tris[idx]])
+            s_k = along(bary @ verts[tris[idx]])
+        elif kind == COMP_CAP:
+            s_k = along(_seg_closest(wrist, P[caps[idx][0]], P[caps[idx][1]])[1])
+        else:
+            s_k = 1.0 if length > 0 and d[1] < 0 else 0.0
+        out.hs[k] = s_k
+        p = wrist + s_k * length * d
         if kind == COMP_TRI:
             out.ref[k] = closest_on_triangle_ref(p, *verts[tris[idx]])
         elif kind == COMP_CAP:
@@ -136,7 +157,9 @@ def encode_ref(e: int, G: NDArray, P: NDArray, verts: NDArray, tris: NDArray, ca
         else:
             c = np.zeros(len(segs))
         out.coef[k, : len(c)] = c
-        tau = max(float(lens @ c), tfloor * float(lens.sum()), 1e-12)
+        out.hc[k] = abs(float(v @ d)) / vn if vn > 1e-9 else 0.0
+        hl = s_k * length
+        tau = max(float(lens @ c) + hl * out.hc[k], tfloor * (float(lens.sum()) + hl), 1e-12)
         out.tau[k] = tau
         h = v / vn if vn > 1e-9 else np.zeros(3)
         off = (eff_r + (floor_rest if kind == COMP_FLOOR else 0.0)) if surface_gap else 0.0
@@ -161,17 +184,26 @@ def encode_ref(e: int, G: NDArray, P: NDArray, verts: NDArray, tris: NDArray, ca
 def decode_ref(enc: RefEncoding, G: NDArray, P: NDArray, fcorr: NDArray, verts: NDArray,
                tris: NDArray, caps: NDArray, cap_r: NDArray, floor_h: float, eff: int,
                comps: NDArray, paths: list[list[int]], normalized: bool = True,
-               tfloor: float = 0.05, radd: float = 0.0, fadd: float = 0.0) -> NDArray:
+               tfloor: float = 0.05, radd: float = 0.0, fadd: float = 0.0,
+               segment: NDArray | None = None) -> NDArray:
     """Target position (3,) of the effector on the posed avatar (Eq. 4, weighted);
     ``radd`` is the effector radius added back with the surface-gap setting, ``fadd`` the
-    avatar's standing gap added back for the floor."""
+    avatar's standing gap added back for the floor; ``segment`` the avatar's effector
+    segment (as in :func:`encode_ref`): the joint's target is each component's point minus
+    the avatar's segment offset at the encoded parameter."""
     out = np.zeros(3)
+    length = 0.0 if segment is None else float(segment[3])
+    d = to_matrix(G[eff]) @ (np.zeros(3) if segment is None else segment[:3])
     for k, (kind, idx) in enumerate(comps):
+        off = (0.0 if enc.hs is None else enc.hs[k]) * length * d
         x = ref_point(kind, idx, G, P, fcorr, verts, tris, caps, cap_r, floor_h, enc.ref[k],
-                      enc.rloc[k], P[eff])
+                      enc.rloc[k], P[eff] + off)
         if normalized:
             lens = np.linalg.norm(np.diff(P[paths[k]], axis=0), axis=1)
-            tau = max(float(lens @ enc.coef[k, : len(lens)]), tfloor * float(lens.sum()), 1e-12)
+            hl = 0.0 if enc.hs is None else enc.hs[k] * length
+            hc = 0.0 if enc.hc is None else enc.hc[k]
+            tau = max(float(lens @ enc.coef[k, : len(lens)]) + hl * hc,
+                      tfloor * (float(lens.sum()) + hl), 1e-12)
         else:
             tau = enc.tau[k]
         if kind == COMP_TRI:
@@ -181,6 +213,6 @@ def decode_ref(enc: RefEncoding, G: NDArray, P: NDArray, fcorr: NDArray, verts: 
         else:
             w = enc.vloc[k]
         add = radd + (fadd if kind == COMP_FLOOR else 0.0)
-        length = add + tau * enc.vlen[k] if np.any(enc.vloc[k] != 0) else 0.0
-        out += enc.lam[k] * (x + length * w)
+        length_k = add + tau * enc.vlen[k] if np.any(enc.vloc[k] != 0) else 0.0
+        out += enc.lam[k] * (x + length_k * w - off)
     return out

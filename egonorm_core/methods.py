@@ -50,6 +50,9 @@ class MethodSettings:
             (a fraction of its height) from every component, its target blends smoothly
             into the rotation-copy position, reaching it at ``far_end``: far from the body
             the avatar keeps the performer's limb directions [-].
+        effector_segments: hands and feet are segments (wrist along the hand bone, ankle
+            towards the toes; ``BodyModel.eff_dir_local`` / ``eff_length``) whose point
+            closest to each component relates to it; off: points at the wrist / ankle.
         filter_min_cutoff: One Euro filter on the decoded hand/foot targets: cutoff at
             rest [Hz]; 0 (default) switches it off. Stateful: trades jitter for lag.
         filter_beta: its speed coefficient [s/m]; filter_d_cutoff: its derivative cutoff [Hz].
@@ -68,6 +71,7 @@ class MethodSettings:
     clearance_keep: float = 0.05
     far_start: float = 0.05
     far_end: float = 0.15
+    effector_segments: bool = True
     filter_min_cutoff: float = 0.0
     filter_beta: float = 0.5
     filter_d_cutoff: float = 1.0

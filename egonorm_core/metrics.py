@@ -9,13 +9,18 @@ Definitions (``h`` = the body model's height, ``r_h`` its hand radius; metres, s
 
 - **Effectors**: the wrists (``leftHand``, ``rightHand``; sphere radius ``hand_radius``) and
   the ankles (``leftFoot``, ``rightFoot``; sphere radius ``foot_radius``).
-- **Surface distance** of a hand to a region (:func:`hand_region_distances`): for a mesh
-  region (head, chest, belly, pelvis) the distance from the wrist to the closest triangle
-  of that region minus ``r_h``; when the wrist is inside the closed mesh (winding number
-  > 0.5) the region owning the closest triangle gets the negated distance minus ``r_h``.
-  For a limb capsule: distance to its axis segment minus its radius minus ``r_h``. For the
-  other hand: wrist-to-wrist distance minus ``2 r_h``. The hand's own arm, the hand itself
-  and the feet are not regions of a hand. Negative = overlapping.
+- **Hand**: a capsule of radius ``r_h`` from the wrist along the hand bone by the body
+  model's hand length (``BodyModel.eff_dir_local`` / ``eff_length``), sampled at the axial
+  fractions :data:`HAND_SAMPLES` (0, 1/4, 1/2, 3/4, 1): contact is made by the palm, the
+  back of the hand and the fingertips, not only by a sphere at the wrist.
+- **Surface distance** of a hand to a region (:func:`hand_region_distances`): the smallest
+  over the hand's samples of: for a mesh region (head, chest, belly, pelvis) the distance
+  from the sample to the closest triangle of that region minus ``r_h`` (when the sample is
+  inside the closed mesh, winding number > 0.5, the region owning the closest triangle gets
+  the negated distance minus ``r_h``); for a limb capsule the distance to its axis segment
+  minus its radius minus ``r_h``; for the other hand the smallest sample-to-sample
+  distance minus ``2 r_h``. The hand's own arm, the hand itself and the feet are not
+  regions of a hand. Negative = overlapping.
 - **Contact**: surface distance <= ``delta(h) = contact_distance_m * h / reference_height_m``
   (1.5 cm for a 1.7 m body, proportional to the height: a 1.15 m child has 1.01 cm).
 - **Penetration** (:func:`penetration_depths`): per frame and effector chain (hand + forearm,
@@ -117,6 +122,8 @@ class PosedBody:
         cap_a, cap_b: (F, K, 3) capsule axis end points; cap_radius: (K,); cap_region: int (K,).
         limbs: (F, 4, 3, 3) joint positions (root, middle, effector) of :data:`LIMBS`.
         hand_radius, foot_radius: effector sphere radii [m].
+        hand_tips: (F, 2, 3) the far end of each hand's capsule (wrist along the hand bone by
+            the body model's hand length); the hand is the capsule wrist -> tip.
     """
 
     height: float
@@ -131,6 +138,7 @@ class PosedBody:
     limbs: F64
     hand_radius: float
     foot_radius: float
+    hand_tips: F64 | None = None
 
     @property
     def num_frames(self) -> int:
@@ -167,7 +175,32 @@ def posed_body(character: Character, G: F64, P: F64, frame_time: float) -> Posed
         tris=b.tris.astype(np.int64), tri_region=b.tri_region.astype(np.int64),
         cap_a=P[:, b.cap_j0], cap_b=P[:, b.cap_j1], cap_radius=b.cap_radius.astype(float),
         cap_region=b.cap_region.astype(np.int64), limbs=P[:, limb_ids],
-        hand_radius=float(b.hand_radius), foot_radius=float(b.foot_radius))
+        hand_radius=float(b.hand_radius), foot_radius=float(b.foot_radius),
+        hand_tips=_hand_tips(character, G, P))
+
+
+def _hand_tips(character: Character, G: F64, P: F64) -> F64:
+    """(F, 2, 3) hand capsule tips: wrist + G_wrist * direction * hand length."""
+    b, h = character.body, character.humanoid
+    out = np.empty((P.shape[0], 2, 3))
+    for e, name in enumerate(("leftHand", "rightHand")):
+        j = h.index(name)
+        out[:, e] = P[:, j] + qrotate(G[:, j], b.eff_dir_local[e][None]) * b.eff_length[e]
+    return out
+
+
+#: axial fractions of the hand capsule at which hand distances are sampled (wrist = 0)
+HAND_SAMPLES: tuple[float, ...] = (0.0, 0.25, 0.5, 0.75, 1.0)
+
+
+def hand_points(body: PosedBody, e: int) -> F64:
+    """(S, F, 3) points along hand ``e``'s capsule axis at :data:`HAND_SAMPLES` (the wrist
+    alone when the body has no hand tips)."""
+    p = body.effectors[:, e]
+    if body.hand_tips is None:
+        return p[None]
+    tip = body.hand_tips[:, e]
+    return np.stack([p + f * (tip - p) for f in HAND_SAMPLES])
 
 
 # ------------------------------------------------------------------------------ geometry
@@ -281,23 +314,28 @@ def hand_region_distances(body: PosedBody) -> F64:
     rows = np.arange(nf)
     rh = body.hand_radius
     for e in (0, 1):
-        p = body.effectors[:, e]
-        if mesh.count:
-            sd, best, u = mesh.signed(p, rows)
-            for reg in MESH_REGIONS:
-                cols = np.nonzero(body.tri_region == reg)[0]
-                if cols.size:
-                    out[:, e, reg] = u[:, cols].min(axis=1) - rh
-            near = body.tri_region[best]
-            out[rows, e, near] = sd - rh
-        for k in range(body.cap_region.shape[0]):
-            reg = int(body.cap_region[k])
-            if reg in OWN_REGIONS[e]:
-                continue
-            out[:, e, reg] = (point_segment_distance(p, body.cap_a[:, k], body.cap_b[:, k])
-                              - body.cap_radius[k] - rh)
-        other = body.effectors[:, 1 - e]
-        out[:, e, HAND_REGIONS[1 - e]] = np.linalg.norm(p - other, axis=1) - 2.0 * rh
+        pts = hand_points(body, e)
+        others = hand_points(body, 1 - e)
+        for p in pts:
+            cur = np.full((nf, NUM_REGIONS), np.inf)
+            if mesh.count:
+                sd, best, u = mesh.signed(p, rows)
+                for reg in MESH_REGIONS:
+                    cols = np.nonzero(body.tri_region == reg)[0]
+                    if cols.size:
+                        cur[:, reg] = u[:, cols].min(axis=1) - rh
+                near = body.tri_region[best]
+                cur[rows, near] = sd - rh
+            for k in range(body.cap_region.shape[0]):
+                reg = int(body.cap_region[k])
+                if reg in OWN_REGIONS[e]:
+                    continue
+                cur[:, reg] = (point_segment_distance(p, body.cap_a[:, k], body.cap_b[:, k])
+                               - body.cap_radius[k] - rh)
+            for q in others:
+                cur[:, HAND_REGIONS[1 - e]] = np.minimum(
+                    cur[:, HAND_REGIONS[1 - e]], np.linalg.norm(p - q, axis=1) - 2.0 * rh)
+            out[:, e] = np.minimum(out[:, e], cur)
     return out
 
 

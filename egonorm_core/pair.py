@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 
 from . import quat
 from ._jit import njit
-from .body import REGION_NAMES, place_vertices_into
+from .body import REGION_NAMES, BodyModel, place_vertices_into
 from .character import Character
 from .copy_pose import copy_pose_into
 from .egocentric import (
@@ -259,7 +259,9 @@ def solve_frame(src_G: NDArray[np.float64], src_P: NDArray[np.float64],
                 order: NDArray[np.int32], other_arm: NDArray[np.int32],
                 arm_cap: NDArray[np.int32], egap: NDArray[np.float64],
                 sgap: NDArray[np.float64], mgap: NDArray[np.float64],
-                copyp: NDArray[np.float64], fstate: NDArray[np.float64],
+                copyp: NDArray[np.float64], effseg_s: NDArray[np.float64],
+                effseg_t: NDArray[np.float64], hseg: NDArray[np.float64],
+                fstate: NDArray[np.float64],
                 fparams: NDArray[np.float64], fbuf: NDArray[np.float64],
                 vnorm_s: NDArray[np.float64],
                 vnorm_t: NDArray[np.float64], nbr: NDArray[np.int32],
@@ -296,7 +298,7 @@ def solve_frame(src_G: NDArray[np.float64], src_P: NDArray[np.float64],
         encode_into(src_G, src_P, src_ident, src_verts, tris, frames_s, src_capj[:, 0],
                     src_capj[:, 1], cap_r_s, src_floor, limbs_s[:, 2], eff_r_s, ncomp, ctype,
                     cidx, plen, pseg, seg_vec, seg_len_s, seg_inv, params, ref, rloc, vloc,
-                    vlen, coef, tau, lam, egap, sgap)
+                    vlen, coef, tau, lam, egap, sgap, effseg_s, hseg)
         _mesh_gaps(src_P, src_verts, tris, limbs_s[:, 2], eff_r_s, keep, bounds_s, spheres_s,
                    vnorm_s, nbr, mgap)
     place_vertices_into(tgt_vj, tgt_vl, G, P, tgt_verts)
@@ -330,14 +332,14 @@ def solve_frame(src_G: NDArray[np.float64], src_P: NDArray[np.float64],
             ty = P[ju, 1] + (src_P[se, 1] - src_P[su, 1]) * r
             tz = P[ju, 2] + (src_P[se, 2] - src_P[su, 2]) * r
         else:
+            radd = surf * (eff_r_s[e] if flag == FLAG_RD else eff_r_t[e])
+            fadd = surf * params[(P_FLOOR_GAP_S if flag == FLAG_RD else P_FLOOR_GAP_T) + e]
             tx, ty, tz = decode_effector(e, G, P, fcorr, tgt_verts, tris, frames_t,
                                          tgt_capj[:, 0], tgt_capj[:, 1], cap_r_t, tgt_floor,
                                          limbs_t[:, 2], ncomp, ctype, cidx, plen, pseg,
                                          seg_len_t, ref, rloc, vloc, vlen, coef, tau, lam,
-                                         flag != FLAG_RD, params[3],
-                                         surf * (eff_r_s[e] if flag == FLAG_RD else eff_r_t[e]),
-                                         surf * params[(P_FLOOR_GAP_S if flag == FLAG_RD
-                                                        else P_FLOOR_GAP_T) + e])
+                                         flag != FLAG_RD, params[3], radd, fadd, effseg_t,
+                                         hseg)
             # far from every component the performer's own limb directions: blend towards
             # the copy pose as the performer's gap grows from far0 to far1 (of its height)
             a = _far_weight(egap[e] * inv_hs, far0, far1)
@@ -435,6 +437,7 @@ def solve_frame(src_G: NDArray[np.float64], src_P: NDArray[np.float64],
 
 #: buffers the encoder writes and the decoder reads (shared by avatars of one performer)
 ENCODING_BUFFERS = ("ref", "rloc", "vloc", "vlen", "coef", "tau", "lam", "egap", "sgap", "mgap",
+                    "hseg",
                     "src_verts",
                     "frames_s", "bounds_s", "spheres_s", "vnorm_s")
 
@@ -451,6 +454,7 @@ def ego_step(src_rot: Any, src_trans: Any, src_parents: Any, tgt_mode: Any, tgt_
              seg_len_s: Any, seg_len_t: Any, seg_inv: Any, frames_s: Any, frames_t: Any,
              bounds_s: Any, bounds_t: Any, spheres_s: Any, spheres_t: Any, order: Any,
              other_arm: Any, arm_cap: Any, egap: Any, sgap: Any, mgap: Any, copyp: Any,
+             effseg_s: Any, effseg_t: Any, hseg: Any,
              fstate: Any, fparams: Any, fbuf: Any,
              vnorm_s: Any, vnorm_t: Any, nbr: Any, sub_end: Any, params: Any, ref: Any, rloc: Any,
              vloc: Any, vlen: Any, coef: Any, tau: Any, lam: Any, targets: Any,
@@ -467,8 +471,9 @@ def ego_step(src_rot: Any, src_trans: Any, src_parents: Any, tgt_mode: Any, tgt_
                 tgt_floor, fcorr, limbs_s, limbs_t, eff_r_s, eff_r_t, limb_ratio, ncomp, ctype,
                 cidx, plen, pseg, seg_s, seg_t, seg_vec, seg_len_s, seg_len_t, seg_inv, frames_s,
                 frames_t, bounds_s, bounds_t, spheres_s, spheres_t, order, other_arm, arm_cap,
-                egap, sgap, mgap, copyp, fstate, fparams, fbuf, vnorm_s, vnorm_t, nbr, sub_end,
-                params, ref, rloc, vloc, vlen, coef, tau, lam, targets, do_encode)
+                egap, sgap, mgap, copyp, effseg_s, effseg_t, hseg, fstate, fparams, fbuf,
+                vnorm_s, vnorm_t, nbr, sub_end, params, ref, rloc, vloc, vlen, coef, tau, lam,
+                targets, do_encode)
 
 
 @dataclass(eq=False)
@@ -524,10 +529,17 @@ class PairTables:
                  a["seg_inv"], a["frames_s"], a["frames_t"], a["bounds_s"],
                  a["bounds_t"], a["spheres_s"], a["spheres_t"], a["order"],
                  a["other_arm"], a["arm_cap"], a["egap"], a["sgap"], a["mgap"], a["copyp"],
+                 a["effseg_s"], a["effseg_t"], a["hseg"],
                  a["fstate"], a["fparams"],
                  a["fbuf"], a["vnorm_s"], a["vnorm_t"], a["nbr"], a["sub_end"],
                  a["params"], a["ref"], a["rloc"], a["vloc"], a["vlen"], a["coef"],
                  a["tau"], a["lam"], a["targets"], self.encode)
+
+
+def _segments(body: BodyModel, settings: MethodSettings) -> NDArray[np.float64]:
+    """(4, 4) effector segments: direction in the joint frame, length [m] (0 when off)."""
+    length = body.eff_length if settings.effector_segments else np.zeros(4)
+    return np.ascontiguousarray(np.hstack([body.eff_dir_local, length[:, None]]))
 
 
 def _standing_gaps(ch: Character, limbs: NDArray[np.int32]) -> NDArray[np.float64]:
@@ -647,7 +659,8 @@ def build_pair_tables(source: Character, target: Character, settings: MethodSett
                              ("leftLowerArm", "rightLowerArm", "leftLowerLeg",
                               "rightLowerLeg")], dtype=np.int32),
         "egap": np.zeros(4), "sgap": np.zeros((4, kmax)), "mgap": np.zeros(4),
-        "copyp": np.zeros((4, 3)),
+        "copyp": np.zeros((4, 3)), "hseg": np.zeros((4, kmax, 2)),
+        "effseg_s": _segments(bs, settings), "effseg_t": _segments(bt, settings),
         "fstate": new_state(12), "fbuf": np.zeros(3),
         "vnorm_s": np.zeros((bs.vert_joint.shape[0], 3)),
         "vnorm_t": np.zeros((bt.vert_joint.shape[0], 3)),

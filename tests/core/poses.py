@@ -72,3 +72,21 @@ def region_surface_point(ch: Character, region: int, direction: np.ndarray,
             best = (score, cen, n)
     assert best is not None
     return best[1], best[2]
+
+
+def lay_hand(ch: Character, rot: np.ndarray, trans: np.ndarray, side: str,
+             normal: np.ndarray, along: np.ndarray | None = None) -> None:
+    """Turn ``side``'s hand (in place, world rotation about the wrist) so that its segment
+    (``BodyModel.eff_dir_local``) lies in the plane orthogonal to ``normal``: a palm flat on
+    a surface whose outward normal is ``normal``, rather than fingers poking into it."""
+    e = 0 if side == "left" else 1
+    j = ch.humanoid.index(side + "Hand")
+    g, _ = world(ch, rot, trans)
+    d = quat.rotate(g[j], ch.body.eff_dir_local[e])
+    n = normal / np.linalg.norm(normal)
+    want = d if along is None else along
+    t = want - np.dot(want, n) * n
+    if np.linalg.norm(t) < 1e-6:
+        return
+    turn = np.array(quat.qbetween_s(*d, *(t / np.linalg.norm(t))))
+    set_world_rotation(ch, rot, trans, j, quat.mul(turn, g[j]))

@@ -7,9 +7,10 @@ import numpy as np
 import pytest
 from egonorm_server.characters import load_character
 from helpers_body import penetration, region_distance
-from poses import reach, region_surface_point, relaxed_arms, world
+from poses import lay_hand, reach, region_surface_point, relaxed_arms, world
 
 from egonorm_core import body as B
+from egonorm_core import quat
 from egonorm_core.retarget import Retargeter
 
 
@@ -25,20 +26,24 @@ def _pose(perf, case: str):
     if case == "hand_on_head":
         c, n = region_surface_point(perf, B.HEAD, np.array([0.0, 1.0, 0.0]))
         reach(perf, rot, trans, "right", c + n * r_h)
+        lay_hand(perf, rot, trans, "right", n)
         return rot, trans, [("rightHand", B.HEAD)]
     if case == "palm_on_belly":
         c, n = region_surface_point(perf, B.BELLY, np.array([0.0, 0.0, 1.0]))
         reach(perf, rot, trans, "right", c + n * r_h)
+        lay_hand(perf, rot, trans, "right", n)
         return rot, trans, [("rightHand", B.BELLY)]
     if case == "hands_on_hips":
         for side, lat in (("left", 1.0), ("right", -1.0)):
             c, n = region_surface_point(perf, B.PELVIS, np.array([lat, 0.0, 0.0]))
             reach(perf, rot, trans, side, c + n * r_h)
+            lay_hand(perf, rot, trans, side, n)
         return rot, trans, [("leftHand", B.PELVIS), ("rightHand", B.PELVIS)]
     if case == "arms_crossed":
         for side, lat in (("left", -1.0), ("right", 1.0)):
             c, n = region_surface_point(perf, B.CHEST, np.array([0.0, 0.0, 1.0]), lateral=lat)
             reach(perf, rot, trans, side, c + n * r_h)
+            lay_hand(perf, rot, trans, side, n)
         return rot, trans, [("leftHand", B.CHEST), ("rightHand", B.CHEST)]
     if case == "hand_on_forearm":
         # left forearm across the belly, right hand resting on top of it
@@ -48,8 +53,14 @@ def _pose(perf, case: str):
         h = perf.humanoid
         lo, hand = p[h.index("leftLowerArm")], p[h.index("leftHand")]
         cap = list(perf.body.cap_region).index(B.LEFT_LOWER_ARM)
-        top = 0.5 * (lo + hand) + np.array([0.0, 1.0, 0.0]) * (perf.body.cap_radius[cap] + r_h)
+        axis = (hand - lo) / np.linalg.norm(hand - lo)
+        up = np.array([0.0, 1.0, 0.0])
+        radial = up - np.dot(up, axis) * axis
+        radial /= np.linalg.norm(radial)
+        top = 0.5 * (lo + hand) + radial * (perf.body.cap_radius[cap] + r_h)
         reach(perf, rot, trans, "right", top)
+        # the palm along the top of the forearm
+        lay_hand(perf, rot, trans, "right", radial, along=axis)
         return rot, trans, [("rightHand", B.LEFT_LOWER_ARM)]
     raise ValueError(case)
 
@@ -65,6 +76,14 @@ CASES = [
 ]
 
 
+def _hand_samples(ch, G, P, hand: str) -> list[np.ndarray]:
+    """Points along the hand's capsule (wrist to tip): the hand touches with any of them."""
+    j = ch.humanoid.index(hand)
+    e = 0 if hand == "leftHand" else 1
+    tip = P[j] + quat.rotate(G[j], ch.body.eff_dir_local[e]) * ch.body.eff_length[e]
+    return [P[j] + f * (tip - P[j]) for f in (0.0, 0.25, 0.5, 0.75, 1.0)]
+
+
 def _evaluate(perf, avatar_name: str, method: str, rot, trans, checks):
     tgt = load_character(avatar_name)
     pose = Retargeter(perf, tgt, method).step(rot, trans)
@@ -72,9 +91,16 @@ def _evaluate(perf, avatar_name: str, method: str, rot, trans, checks):
     verts = B.body_world(tgt.body, G, P)
     gaps = [region_distance(tgt, verts, P, P[tgt.humanoid.index(h)], reg)
             - tgt.body.hand_radius for h, reg in checks]
+    # the whole hand (its capsule), not only the wrist, stays out of a mesh region; a hand
+    # on a forearm keeps the copy's world orientation while that forearm is re-solved, so
+    # its fingers may dip into a thicker or longer forearm (docs/method.md, known limits)
+    hand_gaps = [min(region_distance(tgt, verts, P, x, reg)
+                     for x in _hand_samples(tgt, G, P, h)) - tgt.body.hand_radius
+                 for h, reg in checks if reg in (B.HEAD, B.CHEST, B.BELLY, B.PELVIS)]
     depth = max(penetration(tgt, verts, P, h) for h, _ in checks)
     bar = 0.015 * tgt.body.height / perf.body.height
-    ok = all(abs(g) <= bar for g in gaps) and depth <= 0.005
+    ok = all(abs(g) <= bar for g in gaps) and depth <= 0.005 and \
+        all(g >= -bar for g in hand_gaps)
     return ok, gaps, depth
 
 
@@ -87,6 +113,10 @@ def test_contact_kept_by_egonorm_and_lost_by_copy(performer, case: str, avatars)
     for h, reg in checks:
         gap = region_distance(performer, v, p, p[performer.humanoid.index(h)], reg)
         assert abs(gap - performer.body.hand_radius) < 2e-3
+        # and the rest of the hand lies on the surface, not inside it
+        deepest = min(region_distance(performer, v, p, x, reg)
+                      for x in _hand_samples(performer, g, p, h))
+        assert deepest - performer.body.hand_radius > -5e-3
     copy_failures = 0
     for name in avatars:
         ok, gaps, depth = _evaluate(performer, name, "egonorm", rot, trans, checks)

@@ -94,11 +94,14 @@ def test_kernels_equal_numpy_reference(thinker, target: str) -> None:
                              perf.body.floor_height, int(a["limbs_s"][e, 2]), eff_r, comps,
                              paths, settings.importance_power, settings.proximity_eps,
                              settings.orientation_floor, settings.tau_floor,
-                             settings.surface_gap, a["params"][eg.P_FLOOR_GAP_S + e])
+                             settings.surface_gap, a["params"][eg.P_FLOOR_GAP_S + e],
+                             a["effseg_s"][e])
             n = a["ncomp"][e]
             for name in ("ref", "vloc", "vlen", "tau", "lam"):
                 got = a[name][e, :n]
                 assert np.allclose(got, getattr(ref, name), rtol=1e-9, atol=1e-9), name
+            assert np.allclose(a["hseg"][e, :n, 0], ref.hs, atol=1e-9)
+            assert np.allclose(a["hseg"][e, :n, 1], ref.hc, atol=1e-9)
             cap = a["ctype"][e, :n] == eg.COMP_CAP
             assert np.allclose(a["rloc"][e, :n][cap], ref.rloc[cap], atol=1e-9)
             lp = min(ref.coef.shape[1], a["coef"].shape[2])
@@ -110,7 +113,7 @@ def test_kernels_equal_numpy_reference(thinker, target: str) -> None:
                               tgt.body.cap_radius, tgt.body.floor_height,
                               int(a["limbs_t"][e, 2]), comps, paths_t, True,
                               settings.tau_floor, a["eff_r_t"][e],
-                              a["params"][eg.P_FLOOR_GAP_T + e])
+                              a["params"][eg.P_FLOOR_GAP_T + e], a["effseg_t"][e])
             frames_t = np.empty((tgt.body.tris.shape[0], 9))
             geo.triangle_frames_into(tgt_verts, tgt.body.tris.astype(np.int32), frames_t)
             seg_vec = np.empty_like(a["seg_vec"])
@@ -124,7 +127,8 @@ def test_kernels_equal_numpy_reference(thinker, target: str) -> None:
                                      a["cidx"], a["plen"], a["pseg"], seg_len, a["ref"],
                                      a["rloc"], a["vloc"], a["vlen"], a["coef"], a["tau"],
                                      a["lam"], True, settings.tau_floor, a["eff_r_t"][e],
-                                     a["params"][eg.P_FLOOR_GAP_T + e])
+                                     a["params"][eg.P_FLOOR_GAP_T + e], a["effseg_t"],
+                                     a["hseg"])
             assert np.allclose(np.array(got), want, atol=1e-9)
 
 

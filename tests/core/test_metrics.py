@@ -257,3 +257,21 @@ def test_penetration_excess_over_the_performer() -> None:
     s = M.summary(M.evaluate_run(perf, scene(0.03))[0])
     assert s["penetration_mean_m"] == pytest.approx(0.03)
     assert s["penetration_excess_mean_m"] == pytest.approx(0.01)
+
+
+def test_hand_capsule_touches_with_its_tip() -> None:
+    """The hand is a capsule wrist -> tip: a fingertip resting on the thigh is a contact
+    even though the wrist is 10 cm away; without a tip only the wrist counts."""
+    limbs = far_limbs()
+    limbs[0, 3] = [[0, 1.0, 0], [0, 0.5, 0], [0, 0.0, 0]]        # right leg, vertical
+    wrist = np.array([HAND_R + LEG_R + 0.10, 0.75, 0.0])
+    limbs[0, 0, 2] = wrist                                         # left hand's wrist
+    body = make_body(limbs)
+    d_wrist = M.hand_region_distances(body)[0, 0, RIGHT_UPPER_LEG]
+    assert d_wrist == pytest.approx(0.10)
+    tips = np.zeros((1, 2, 3))
+    tips[0, 0] = wrist - np.array([0.10, 0.0, 0.0])                # 10 cm hand towards the leg
+    tips[0, 1] = limbs[0, 1, 2]
+    with_tip = M.PosedBody(**{**body.__dict__, "hand_tips": tips})
+    assert M.hand_region_distances(with_tip)[0, 0, RIGHT_UPPER_LEG] == pytest.approx(0.0,
+                                                                                     abs=1e-9)
