@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from egonorm_cli.cli import main
 from egonorm_server import calibration as calib
 from egonorm_server.app import App
 from egonorm_server.body_file import (
@@ -18,7 +19,6 @@ from egonorm_server.body_file import (
     read_body_file,
 )
 from egonorm_server.characters import performer_from_clip
-from egonorm_server.cli import main
 from egonorm_server.config import parse_config
 from egonorm_server.errors import ConfigError
 

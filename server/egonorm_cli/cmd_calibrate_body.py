@@ -16,6 +16,9 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from egonorm_server.body_file import write_body_file
+from egonorm_server.characters import performer_from_clip
+from egonorm_server.errors import UserError
 
 from egonorm_core.body_fit import FIT_KEYS, BodyFitError, FitResult, FitSettings, fit_body
 from egonorm_core.body_holds import (
@@ -28,9 +31,6 @@ from egonorm_core.body_holds import (
 )
 from egonorm_core.bvh import clip_to_motion, read_bvh
 
-from .body_file import write_body_file
-from .characters import performer_from_clip
-from .errors import UserError
 from .progress import Progress
 
 NAME = "calibrate-body"
