@@ -5,7 +5,8 @@ first error. :func:`check_config` then checks what the server would meet when it
 collects every problem, each one line naming the key (``performers[0].skeleton``) and what
 is wrong:
 
-- files: every performer skeleton and replayed file reads as BVH and has a humanoid; the
+- files: every performer skeleton and replayed file reads as BVH and has a humanoid (and a
+  performer's ``body`` file reads and was fitted on that skeleton); the
   replayed file has the skeleton's joints and at least one frame; the viewer's folder holds
   ``index.html``; a BVH output's folder can be created and written;
 - ports: the server's TCP port and every UDP source port can be bound now, and no two
@@ -33,6 +34,7 @@ from egonorm_core.humanoid import HumanoidMapError
 from egonorm_core.skeleton import SkeletonError
 
 from . import calibration as calib
+from .body_file import apply_body_file
 from .characters import CharacterFileError, load_character, performer_from_clip
 from .config import (
     BvhOutputConfig,
@@ -132,11 +134,17 @@ def check_config(cfg: Config, bind: Callable[[str, int, int], str | None] = bind
     clips: dict[str, BvhClip] = {}
     for i, p in enumerate(cfg.performers):
         key = f"performers[{i}]"
+        perf = None
         try:
             clip = clips[p.name] = read_bvh(p.skeleton)
-            performer_from_clip(clip, p.units, p.calibration_frame, name=p.name)
+            perf = performer_from_clip(clip, p.units, p.calibration_frame, name=p.name)
         except _LOAD_ERRORS as e:
             problem(f"{key}.skeleton: {p.skeleton}: {first_line(e)}")
+        if p.body is not None and perf is not None:
+            try:
+                apply_body_file(perf, p.body)
+            except UserError as e:
+                problem(f"{key}.body: {first_line(e)}")
         s = p.source
         if isinstance(s, ReplaySourceConfig) and s.file != p.skeleton:
             try:

@@ -182,6 +182,25 @@ def test_server_performer_body(tmp_path: Path, calibrated: tuple[Path, Path, str
         App(cfg)._load_performer(cfg.performers[0])
 
 
+def test_serve_check_reports_a_mismatching_body(tmp_path: Path,
+                                                calibrated: tuple[Path, Path, str]) -> None:
+    from egonorm_server.config_check import check_config
+    take, body, _ = calibrated
+    bad = tmp_path / "bad.toml"
+    bad.write_text(body.read_text().replace('"head_end", ', ""), encoding="utf-8")
+    results = []
+    for b in (body, bad):
+        doc = {"performers": [{"name": "p", "skeleton": str(take), "units": "cm",
+                               "body": str(b),
+                               "source": {"type": "udp", "port": 0, "format": "native"}}],
+               "avatars": [{"name": "a", "character": "child"}]}
+        results.append(check_config(parse_config(doc, "x.toml", tmp_path, env={}),
+                                    bind=lambda *a: None).problems)
+    assert not any(pr.startswith("performers[0].body") for pr in results[0])
+    (line,) = [pr for pr in results[1] if pr.startswith("performers[0].body")]
+    assert "'head_end'" in line and "\n" not in line
+
+
 def test_server_body_key_is_validated(tmp_path: Path) -> None:
     doc = {"performers": [{"name": "p", "skeleton": "x.bvh", "body": 3,
                            "source": {"type": "udp", "port": 0, "format": "native"}}],
