@@ -8,8 +8,11 @@ A character spec is one of
   when that frame looks like an upright T-pose (arms within 25 degrees of horizontal), else
   the OFFSET pose when that is upright, else frame 0 (Bandai Namco rigs lie along X in their
   OFFSET pose). The character's name is the file's stem.
+- a path to an avatar file, ``.vrm`` (VRM 1.0 or 0.x), ``.glb`` or ``.gltf`` with a skin: its
+  skeleton, humanoid map, rest pose and mesh (the mesh is the body surface, see
+  :mod:`egonorm_core.mesh_body`); the name is the file's stem.
 
-Character file (TOML), two forms::
+Character file (TOML), three forms::
 
     name = "ogre"                     # optional, default: the file's stem
     description = "..."               # optional
@@ -26,6 +29,16 @@ or::
     [humanoid]                        # optional canonical -> joint name overrides
     leftUpperArm = "LeftArm"
     [body]
+
+or::
+
+    model = "../avatars/me.vrm"       # .vrm, .glb or .gltf, relative to the character file
+    [mesh]                            # optional MeshBodySettings
+    triangle_budget = 2000            # triangles kept of the real mesh (all regions)
+    include_accessories = false       # hair, skirts, props as body surface
+    accessory_weight = 0.1            # skin weight on accessory bones that leaves a vertex out
+    [humanoid]                        # plain glTF only (a VRM's map is its own)
+    [body]                            # overrides win over the values fitted to the mesh
 
 Every error is a :class:`CharacterFileError` naming the file, the key and what was expected.
 """
@@ -47,14 +60,16 @@ from egonorm_core.character import (
     is_upright,
     looks_like_t_pose,
 )
+from egonorm_core.gltf import AVATAR_SUFFIXES, GltfError, read_avatar
 from egonorm_core.humanoid import CANONICAL, find_humanoid_map
+from egonorm_core.mesh_body import MeshBodySettings, build_avatar_character
 from egonorm_core.quat import identity
 from egonorm_core.skeleton import Motion
 
 from .paths import project_root
 
 _TOP_KEYS = ("name", "description", "proportions", "body", "skeleton", "units",
-             "calibration_frame", "humanoid")
+             "calibration_frame", "humanoid", "model", "mesh")
 _SKELETON_ONLY = ("units", "calibration_frame", "humanoid")
 
 
@@ -93,11 +108,14 @@ def load_character(spec: str | Path, *, units: str | float = "auto",
         return _from_bvh(path, path.stem, units, calibration_frame, None, None, "", path)
     if suffix == ".toml":
         return _from_toml(path)
+    if suffix in AVATAR_SUFFIXES:
+        return _from_model(path, path.stem, None, None, None, "", path)
     candidate = characters_dir() / f"{spec}.toml"
     if not candidate.is_file():
         raise CharacterFileError(
             f"unknown character {str(spec)!r}: shipped characters are "
-            f"{', '.join(list_characters()) or '(none)'}; or give a path to a .toml or .bvh file")
+            f"{', '.join(list_characters()) or '(none)'}; or give a path to a .toml, .bvh, "
+            f".vrm, .glb or .gltf file")
     return _from_toml(candidate)
 
 
@@ -124,11 +142,38 @@ def _from_toml(path: Path) -> Character:
         params = BodyParams.from_mapping(body)
     except ValueError as e:
         raise CharacterFileError(f"{path}: [body]: {e}") from e
-    has_p, has_s = "proportions" in doc, "skeleton" in doc
-    if has_p == has_s:
-        what = "both" if has_p else "neither"
+    forms = [k for k in ("proportions", "skeleton", "model") if k in doc]
+    if len(forms) != 1:
+        what = " and ".join(forms) if forms else "none"
         raise CharacterFileError(f"{path}: expected exactly one of 'proportions' (a table of "
-                                 f"lengths in metres) or 'skeleton' (a .bvh path), got {what}")
+                                 f"lengths in metres), 'skeleton' (a .bvh path) or 'model' (a "
+                                 f".vrm/.glb/.gltf path), got {what}")
+    if "mesh" in doc and "model" not in doc:
+        raise CharacterFileError(f"{path}: key 'mesh' only applies to a 'model' character")
+    if "model" in doc:
+        extra = [k for k in ("units", "calibration_frame") if k in doc]
+        if extra:
+            raise CharacterFileError(f"{path}: key(s) {', '.join(map(repr, extra))} do not "
+                                     "apply to a 'model' character")
+        model = doc["model"]
+        if not isinstance(model, str) or not model.lower().endswith(AVATAR_SUFFIXES):
+            raise CharacterFileError(f"{path}: key 'model': expected a path to a .vrm, .glb or "
+                                     f".gltf file (relative to the character file), got "
+                                     f"{model!r}")
+        mesh = _table(path, doc, "mesh")
+        try:
+            settings = MeshBodySettings(**mesh)
+        except TypeError:
+            raise CharacterFileError(
+                f"{path}: [mesh]: unknown key(s) "
+                f"{', '.join(sorted(k for k in mesh if k not in _MESH_KEYS))}; valid keys are: "
+                f"{', '.join(_MESH_KEYS)}") from None
+        except ValueError as e:
+            raise CharacterFileError(f"{path}: [mesh]: {e}") from None
+        overrides = _humanoid_table(path, doc)
+        return _from_model((path.parent / model).resolve(), name, overrides or None, params,
+                           settings, description, path)
+    has_p = "proportions" in doc
     if has_p:
         extra = [k for k in _SKELETON_ONLY if k in doc]
         if extra:
@@ -152,6 +197,14 @@ def _from_toml(path: Path) -> Character:
     if isinstance(cf, bool) or not (isinstance(cf, int) or cf in ("auto", "rest")):
         raise CharacterFileError(f"{path}: key 'calibration_frame': expected a frame index, "
                                  f"'auto' or 'rest', got {cf!r}")
+    overrides = _humanoid_table(path, doc)
+    return _from_bvh(bvh_path, name, u, cf, overrides, params, description, path)
+
+
+_MESH_KEYS = ("triangle_budget", "include_accessories", "accessory_weight")
+
+
+def _humanoid_table(path: Path, doc: Mapping[str, Any]) -> dict[str, str]:
     overrides = _table(path, doc, "humanoid")
     for k, v in overrides.items():
         if k not in CANONICAL:
@@ -160,7 +213,20 @@ def _from_toml(path: Path) -> Character:
         if not isinstance(v, str):
             raise CharacterFileError(f"{path}: [humanoid] key {k!r}: expected a joint name "
                                      f"(string), got {v!r}")
-    return _from_bvh(bvh_path, name, u, cf, overrides, params, description, path)
+    return overrides
+
+
+def _from_model(model_path: Path, name: str, overrides: Mapping[str, str] | None,
+                params: BodyParams | None, settings: MeshBodySettings | None,
+                description: str, where: Path) -> Character:
+    ctx = "" if where == model_path else f"{where}: model "
+    try:
+        avatar = read_avatar(model_path, overrides)
+        return build_avatar_character(name, avatar, settings, params, description)
+    except GltfError as e:
+        raise CharacterFileError(f"{ctx}{e}") from None
+    except ValueError as e:
+        raise CharacterFileError(f"{ctx}{model_path}: {e}") from None
 
 
 def _string(path: Path, doc: Mapping[str, Any], key: str, default: str) -> str:

@@ -23,7 +23,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     """Register the options."""
     p.add_argument("source", metavar="SRC.bvh", help="performer clip")
     p.add_argument("--target", "-t", required=True, metavar="CHAR",
-                   help="avatar: a name from configs/characters, a .toml or a .bvh file")
+                   help="avatar: a name from configs/characters, a .toml, .bvh, .vrm, .glb or "
+                        ".gltf file")
     p.add_argument("-o", "--output", required=True, metavar="OUT.bvh", help="output BVH")
     p.add_argument("--method", "-m", default=DEFAULT_METHOD, choices=METHODS,
                    help=f"retargeting method (default {DEFAULT_METHOD})")

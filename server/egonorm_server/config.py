@@ -337,7 +337,8 @@ def _performer(r: _Reader, base_dir: Path) -> PerformerConfig:
 
 
 def _character_spec(value: str, base_dir: Path) -> str:
-    looks_like_path = value.lower().endswith((".toml", ".bvh")) or "/" in value or \
+    looks_like_path = value.lower().endswith((".toml", ".bvh", ".vrm", ".glb", ".gltf")) or \
+        "/" in value or \
         value.startswith("package:")
     return str(resolve_path(value, base_dir)) if looks_like_path else value
 
