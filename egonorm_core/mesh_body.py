@@ -14,16 +14,23 @@ keeps the template's topology; what changes is where its vertices lie:
    the body unless ``include_accessories`` (then they go with the region of the accessory's
    nearest mapped ancestor).
 2. **Kept mesh** (:class:`AvatarMesh`): each region decimated by vertex clustering to its
-   share of ``triangle_budget`` (shares proportional to the regions' triangle counts), every
+   share of ``triangle_budget`` (shares proportional to the regions' triangle counts; each
+   share at least :data:`MIN_REGION_TRIANGLES`, so a region of few triangles is kept whole
+   and the total may exceed the budget by that much per region), every
    vertex rigidly attached to its canonical joint (``world = P[j] + G[j] * local``), posed
    with :func:`egonorm_core.body.place_vertices_into`. Used to measure contact on the real
    surface (tests, evaluation) and available per frame.
 3. **Template fit.** The template body (:func:`egonorm_core.body.build_body_model` on the
-   rest pose) gets every vertex moved onto the real surface of its own regions: along the
-   template's vertex normal, to the nearest crossing of the real head/torso triangles
-   (regions head, chest, belly, pelvis together: the template's and the file's region
-   boundaries need not agree) in either direction (the closest point of those triangles
-   when the line misses them). Capsule
+   rest pose) gets every vertex moved onto the real surface: along the template's vertex
+   normal, to the nearest crossing of the real head/torso triangles (regions head, chest,
+   belly, pelvis together: the template's and the file's region boundaries need not agree)
+   in either direction (the closest point of those triangles when the line misses them);
+   the head blob's vertices instead along their direction from the blob's centre, from the
+   centre of the real head (the mesh attached to the head joint) to its outermost crossing;
+   then each vertex moves along its normal until its triangles straddle the real surface
+   (mean signed gap of their sample points zero; at most :data:`MAX_FACET_SHIFT`, samples
+   deeper inside than that ignored): a coarse template with its corners on a
+   curved surface would otherwise lie up to centimetres inside it. Capsule
    radii are the median distance of their region's vertices to the capsule axis (middle 70%
    of its length); ``hand_radius`` the median distance of the hand region's vertices to the
    hand joint; ``foot_radius`` the ankle's height above the lowest foot vertex; the floor
@@ -63,6 +70,12 @@ _REGION_OF: dict[str, int] = {
     "rightUpperLeg": B.RIGHT_UPPER_LEG, "rightLowerLeg": B.RIGHT_LOWER_LEG,
     "leftHand": B.LEFT_HAND, "rightHand": B.RIGHT_HAND, "leftFoot": B.LEFT_FOOT,
     "rightFoot": B.RIGHT_FOOT, "leftToes": B.LEFT_FOOT, "rightToes": B.RIGHT_FOOT}
+#: rounds of the facet fit (see :func:`_fit_vertices`)
+FACET_ITERATIONS = 8
+#: the facet fit moves a vertex at most this far [m] and ignores samples deeper inside
+MAX_FACET_SHIFT = 0.03
+#: a region keeps at least this many triangles (or all it has)
+MIN_REGION_TRIANGLES = 48
 #: regions of the template's closed head/torso mesh
 TRUNK_REGIONS: tuple[int, ...] = (B.HEAD, B.CHEST, B.BELLY, B.PELVIS)
 _HELPER_RE = re.compile(r"twist|roll|share", re.IGNORECASE)
@@ -201,21 +214,70 @@ def _vertex_normals(verts: NDArray[np.float64], tris: NDArray[np.int32]) -> NDAr
     return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
 
 
+def _signed_gaps(points: NDArray[np.float64], verts: NDArray[np.float64],
+                 tris: NDArray[np.int32]) -> NDArray[np.float64]:
+    """Signed distance of points (N, 3) to the mesh, the sign from the closest triangle's
+    normal (negative behind it: inside)."""
+    d, q, t = closest_points(verts, tris, points)
+    a = verts[tris[t, 0]]
+    n = np.cross(verts[tris[t, 1]] - a, verts[tris[t, 2]] - a)
+    side = np.einsum("ij,ij->i", points - q, n)
+    return np.where(side < 0.0, -d, d)
+
+
 def _fit_vertices(template: BodyModel, Gw: NDArray[np.float64], Pw: NDArray[np.float64],
-                  verts: NDArray[np.float64], tris: NDArray[np.int32]) -> NDArray[np.float64]:
-    """Template vertex world positions moved onto the real head/torso surface ``tris``."""
+                  verts: NDArray[np.float64], tris: NDArray[np.int32],
+                  head_tris: NDArray[np.int32], head: int) -> NDArray[np.float64]:
+    """Template vertex world positions fitted to the real head/torso surface ``tris``:
+    first onto it along the vertex normals, then :data:`FACET_ITERATIONS` rounds moving
+    each vertex along its normal by minus the mean signed gap of its triangles' sample
+    points, so the template's facets straddle the real surface instead of cutting inside
+    it (a coarse polygon with its corners on a curved surface lies inside it)."""
     tv = B.body_world(template, Gw, Pw)
     normals = _vertex_normals(tv, template.tris)
     out = tv.copy()
     if tris.shape[0] == 0:
         return out
+    on_head = template.vert_joint == head
+    c_t = tv[on_head].mean(axis=0)
+    hv = verts[np.unique(head_tris)] if head_tris.shape[0] else np.zeros((0, 3))
+    c_r = 0.5 * (hv.min(axis=0) + hv.max(axis=0)) if hv.shape[0] else c_t
     for i in range(tv.shape[0]):
+        if on_head[i] and hv.shape[0]:
+            # the head blob re-aimed from the real head's centre (its top is not the
+            # skeleton's head top, which hair bones can push up)
+            d = tv[i] - c_t
+            d = d / max(float(np.linalg.norm(d)), 1e-12)
+            t = ray_hits(verts, head_tris, c_r, d)
+            if t.size and t.max() > 0:
+                out[i] = c_r + float(t.max()) * d
+                continue
         t = ray_hits(verts, tris, tv[i], normals[i])
         if t.size:
             out[i] = tv[i] + t[np.argmin(np.abs(t))] * normals[i]
         else:
             _, q, _ = closest_points(verts, tris, tv[i])
             out[i] = q[0]
+    ttris = template.tris
+    start = out.copy()
+    nv = out.shape[0]
+    for _ in range(FACET_ITERATIONS):
+        pts = np.einsum("sk,tkd->tsd", _SAMPLES, out[ttris])          # (T, S, 3)
+        gap = _signed_gaps(pts.reshape(-1, 3), verts, tris).reshape(pts.shape[:2])
+        inner = gap < -MAX_FACET_SHIFT           # inside another part (the neck in the head)
+        w = np.where(inner, 0.0, 1.0)
+        gap = np.where(inner, 0.0, gap)
+        # weight each sample for a vertex by its barycentric coordinate of that vertex
+        num = np.zeros(nv)
+        den = np.zeros(nv)
+        for k in range(3):
+            np.add.at(num, ttris[:, k], (gap * _SAMPLES[None, :, k]).sum(axis=1))
+            np.add.at(den, ttris[:, k], (w * _SAMPLES[None, :, k]).sum(axis=1))
+        normals = _vertex_normals(out, ttris)
+        out = out - (num / np.maximum(den, 1e-12))[:, None] * normals
+        shift = out - start
+        n = np.linalg.norm(shift, axis=1, keepdims=True)
+        out = start + shift * np.minimum(1.0, MAX_FACET_SHIFT / np.maximum(n, 1e-12))
     return out
 
 
@@ -294,7 +356,9 @@ def build_avatar_character(name: str, avatar: GltfAvatar,
 
     # ---- template vertices onto the real surface
     trunk = tris[np.isin(tri_region, TRUNK_REGIONS)]
-    world = _fit_vertices(template, Gw, Pw, verts, trunk)
+    head_j = h.index("head")
+    head_tris = tris[np.all(attach[tris] == head_j, axis=1)]
+    world = _fit_vertices(template, Gw, Pw, verts, trunk, head_tris, head_j)
     vj = template.vert_joint
     local = quat.rotate(quat.conj(Gw[vj]), world - Pw[vj])
     radii = template.cap_radius.copy()
@@ -330,7 +394,7 @@ def _kept_mesh(verts: NDArray[np.float64], tris: NDArray[np.int32],
         sel = tris[tri_region == r]
         if sel.shape[0] == 0:
             continue
-        share = max(8, int(budget * sel.shape[0] / total))
+        share = max(MIN_REGION_TRIANGLES, int(budget * sel.shape[0] / total))
         v, t, src = cluster_decimate(verts, sel, attach.astype(np.int64), share)
         # the joint of each new vertex: the joint of the source vertices merged into it
         # (clusters never mix joints)

@@ -99,7 +99,7 @@ def cluster_decimate(verts: NDArray[np.float64], tris: NDArray[np.int32],
     are dropped.
 
     Returns:
-        ``(verts (V', 3) cell means, tris (T', 3), source (V,) new index of each input
+        ``(verts (V', 3) one input vertex per cell (the one nearest the cell's mean), tris (T', 3), source (V,) new index of each input
         vertex, -1 if unused)``. With ``budget >= T`` the mesh is returned unchanged.
     """
     used = np.unique(tris)
@@ -123,8 +123,16 @@ def cluster_decimate(verts: NDArray[np.float64], tris: NDArray[np.int32],
         if t.shape[0] <= budget:
             break
         cell *= 1.25
-    n = int(label.max()) + 1
+    lab = label.reshape(-1)
+    n = int(lab.max()) + 1
     sums = np.zeros((n, 3))
-    np.add.at(sums, label.reshape(-1), verts[used])
-    counts = np.bincount(label.reshape(-1), minlength=n)[:, None]
-    return sums / counts, t.astype(np.int32), src
+    np.add.at(sums, lab, verts[used])
+    mean = sums / np.bincount(lab, minlength=n)[:, None]
+    # each cluster is represented by its member nearest the mean (a vertex of the surface:
+    # means of a curved surface's vertices lie inside it)
+    d2 = np.sum((verts[used] - mean[lab]) ** 2, axis=1)
+    order = np.lexsort((d2, lab))
+    first = order[np.r_[True, lab[order][1:] != lab[order][:-1]]]
+    rep = np.empty(n, dtype=np.int64)
+    rep[lab[first]] = used[first]
+    return verts[rep].copy(), t.astype(np.int32), src
