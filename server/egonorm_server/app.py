@@ -26,7 +26,7 @@ from egonorm_core.skeleton import Motion
 
 from . import calibration as calib
 from .broadcast import Hub, start_server
-from .characters import load_character, performer_from_clip
+from .characters import calibration_pose, load_character, performer_from_clip
 from .config import (
     AvatarConfig,
     BvhOutputConfig,
@@ -46,7 +46,7 @@ from .ingest.bvhlines import BvhLinesDecoder
 from .ingest.native import NativeDecoder
 from .ingest.vmc import VmcDecoder
 from .metrics import Metrics
-from .outputs import BvhRecorder, VmcSender
+from .outputs import BvhRecorder, VmcSender, calibration_origin
 from .pipeline import PerformerRuntime, Pipeline, performer_stream
 from .protocol import avatar_info, encode_hello, performer_info
 from .tasks import cancel_and_wait
@@ -99,6 +99,8 @@ class App:
         self._base: dict[str, Character] = {}
         self._clips: dict[str, BvhClip] = {}
         self._avatars: dict[str, Character] = {}
+        self._calib_pose: dict[str, tuple[Any, Any]] = {}    # raw calibration frame
+        self._performers: dict[str, Character] = {}
         self._tasks: list[asyncio.Task[None]] = []
         self._calib_lock = asyncio.Lock()
         self.token_file: Path | None = None
@@ -113,6 +115,7 @@ class App:
         self._clips[p.name] = clip
         base = performer_from_clip(clip, p.units, p.calibration_frame, name=p.name)
         self._base[p.name] = base
+        self._calib_pose[p.name] = calibration_pose(clip, p.units, p.calibration_frame)
         return base
 
     def _retargeters(self, performer: str, character: Character
@@ -146,10 +149,12 @@ class App:
             if cal is not None:
                 try:
                     character = calib.calibrated(character, cal)
+                    self._calib_pose[p.name] = (cal.rotations, cal.translations)
                     log.info("performer %s: calibration loaded from %s", p.name,
                              self.calibration_file)
                 except ValueError as e:
                     log.warning("performer %s: stored calibration ignored: %s", p.name, e)
+            self._performers[p.name] = character
             rt = PerformerRuntime(p.name, character, self._retargeters(p.name, character),
                                   self.clock, self.config.server.stale_after_s)
             runtimes.append(rt)
@@ -174,8 +179,22 @@ class App:
                 self.recorders.append(BvhRecorder(a.name, ch, o.path, clip.frame_time,
                                                   clip.frame_time_text))
             elif isinstance(o, VmcOutputConfig):
-                self.vmc.append(VmcSender(a.name, ch, o.host, o.port, self.metrics,
-                                          self.clock))
+                sender = VmcSender(a.name, ch, o.host, o.port, self.metrics, self.clock,
+                                   o.max_datagram)
+                if o.origin == "calibration":
+                    sender.set_origin(calibration_origin(self._performers[a.performer], ch,
+                                                         *self._calib_pose[a.performer]))
+                self.vmc.append(sender)
+
+    def _vmc_origins(self, performer: str) -> None:
+        """Move the calibration origin of the VMC outputs of ``performer``'s avatars."""
+        for o, sender in zip((x for x in self.config.outputs
+                              if isinstance(x, VmcOutputConfig)), self.vmc, strict=True):
+            a = next(x for x in self.config.avatars if x.name == o.avatar)
+            if a.performer == performer and o.origin == "calibration":
+                sender.set_origin(calibration_origin(self._performers[performer],
+                                                     self._avatars[a.name],
+                                                     *self._calib_pose[performer]))
 
     def _decoder(self, p: PerformerConfig, fmt: str, stream: bool) -> Decoder:
         srv = self.config.server
@@ -335,6 +354,9 @@ class App:
                                          frame.translations.astype(float).copy(), rt.last_seq)
             character, rts = await asyncio.to_thread(self._recalibrate, performer, cal)
             rt.replace(character, rts)
+            self._performers[performer] = character
+            self._calib_pose[performer] = (cal.rotations, cal.translations)
+            self._vmc_origins(performer)
             chars = {n: (character if n == performer else r.character)
                      for n, r in self.pipeline.performers.items()}
             self._hello(chars, resend=True)

@@ -50,6 +50,9 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+from numpy.typing import NDArray
+
 from egonorm_core.body import BodyParams
 from egonorm_core.bvh import clip_to_motion, read_bvh
 from egonorm_core.bvh_clip import BvhClip
@@ -144,7 +147,7 @@ def _from_toml(path: Path) -> Character:
         raise CharacterFileError(f"{path}: [body]: {e}") from e
     forms = [k for k in ("proportions", "skeleton", "model") if k in doc]
     if len(forms) != 1:
-        what = " and ".join(forms) if forms else "none"
+        what = ("both " if len(forms) == 2 else "") + " and ".join(forms) if forms else "neither"
         raise CharacterFileError(f"{path}: expected exactly one of 'proportions' (a table of "
                                  f"lengths in metres), 'skeleton' (a .bvh path) or 'model' (a "
                                  f".vrm/.glb/.gltf path), got {what}")
@@ -282,6 +285,18 @@ def performer_from_clip(clip: BvhClip, units: str | float = "auto",
                                      humanoid_overrides, None, _rotation_orders(clip))
     except ValueError as e:
         raise CharacterFileError(f"{clip.source}: {e}") from e
+
+
+def calibration_pose(clip: BvhClip, units: str | float = "auto",
+                     calibration_frame: int | str | None = None
+                     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The raw calibration frame (local (J, 4) rotations, (J, 3) translations in metres, the
+    root where it stands) that :func:`performer_from_clip` calibrates on."""
+    motion, _scale, _reason = clip_to_motion(clip, units)
+    frame = _calibration(motion, calibration_frame, None)
+    if frame is None:
+        return identity(motion.skeleton.num_joints), motion.skeleton.offsets.copy()
+    return motion.rotations[frame].copy(), motion.translations[frame].copy()
 
 
 def _calibration(motion: Motion, calibration: int | str | None,

@@ -48,6 +48,7 @@ UDP_FORMATS: tuple[str, ...] = ("native", "axis-bin", "axis-str", "vmc")
 SERIAL_FORMATS: tuple[str, ...] = ("bvhlines", "axis-str", "axis-bin")
 RETARGET_PLACES: tuple[str, ...] = ("auto", "loop", "thread")
 VMC_DEFAULT_PORT = 39539
+VMC_ORIGINS: tuple[str, ...] = ("calibration", "world")
 
 
 def repo_root() -> Path:
@@ -177,11 +178,16 @@ class AvatarConfig:
 
 @dataclass(frozen=True, slots=True)
 class VmcOutputConfig:
-    """``{type = "vmc", avatar, host, port}``: VMC/OSC bundles over UDP."""
+    """``{type = "vmc", avatar, host, port, origin, max_datagram}``: VMC/OSC bundles over
+    UDP. ``origin = "calibration"`` (default): the sent Hips position is relative to where
+    the avatar's hips stood in the performer's calibration pose (on the floor); ``"world"``:
+    the capture volume's origin. ``max_datagram``: bytes per datagram (default 1200)."""
 
     avatar: str
     host: str = "127.0.0.1"
     port: int = VMC_DEFAULT_PORT
+    origin: str = "calibration"
+    max_datagram: int = 1200
     type: str = field(default="vmc", init=False)
 
 
@@ -372,9 +378,12 @@ def _avatar(r: _Reader, base_dir: Path, performers: list[str]) -> AvatarConfig:
 def _output(r: _Reader, base_dir: Path, avatars: list[str]) -> OutputConfig:
     kind = r.get("type")
     if kind == "vmc":
-        r = _Reader(r.where, r.table, r.keypath, ("type", "avatar", "host", "port"))
+        r = _Reader(r.where, r.table, r.keypath,
+                    ("type", "avatar", "host", "port", "origin", "max_datagram"))
         out: OutputConfig = VmcOutputConfig(r.string("avatar"), r.string("host", "127.0.0.1"),
-                                            r.integer("port", VMC_DEFAULT_PORT, 1, 65535))
+                                            r.integer("port", VMC_DEFAULT_PORT, 1, 65535),
+                                            r.string("origin", "calibration", VMC_ORIGINS),
+                                            r.integer("max_datagram", 1200, 576, 65507))
     elif kind == "bvh":
         r = _Reader(r.where, r.table, r.keypath, ("type", "avatar", "path"))
         out = BvhOutputConfig(r.string("avatar"), r.path("path", base_dir, resolve_path))
@@ -431,7 +440,8 @@ def parse_config(doc: Mapping[str, Any], where: str = "<config>",
     _unique(where, "avatars", anames)
     outputs = []
     for i, t in enumerate(top.tables("outputs")):
-        r = _Reader(where, t, f"outputs[{i}]", ("type", "avatar", "host", "port", "path"))
+        r = _Reader(where, t, f"outputs[{i}]",
+                    ("type", "avatar", "host", "port", "path", "origin", "max_datagram"))
         outputs.append(_output(r, base, anames))
     return Config(server, tuple(performers), tuple(avatars), tuple(outputs))
 

@@ -4,17 +4,27 @@ Both are pipeline sinks: called on the loop with every :class:`StreamPose`, they
 their own avatar's stream only, never block (a UDP ``sendto`` that would block drops the
 bundle and counts it) and never raise into the pipeline.
 
-VMC (the Virtual Motion Capture protocol, e.g. VSeeFace, Warudo): per frame one bundle per
-avatar with ``/VMC/Ext/Root/Pos "root" 0 0 0 0 0 0 1`` (the avatar root at the origin),
+VMC (the Virtual Motion Capture protocol, e.g. VSeeFace, Warudo): per frame and avatar
+``/VMC/Ext/Root/Pos "root" 0 0 0 0 0 0 1`` (the avatar root at the origin),
 ``/VMC/Ext/Bone/Pos <UnityBone> px py pz qx qy qz qw`` for every mapped canonical joint,
 ``/VMC/Ext/T <seconds since start>`` and ``/VMC/Ext/OK 1`` last (receivers, egonorm's own
-VMC ingest included, end a frame at ``OK``). Bone names are Unity
+VMC ingest included, end a frame at ``OK``), in as many OSC bundles as it takes to keep
+each datagram at most ``max_datagram`` bytes (1200 by default, as VirtualMotionCapture
+does: a datagram over the path MTU is fragmented, and one lost fragment loses it all; 22
+bones take two datagrams). Bone names are Unity
 HumanBodyBones (``Hips``, ``Spine``, ... ``LeftToes``). Rotations follow the normalized-bone
 convention of VRM/Unity humanoids: identity in the avatar's rest pose (a T-pose) and
 relative to the nearest mapped canonical ancestor; positions are the bone's position in that
-parent's (normalized) frame, the Hips' its world position, metres. Both are converted from
+parent's (normalized) frame, the Hips' its world position minus ``origin`` (metres; the
+server sets ``origin`` to where the avatar's hips stand, on the floor, in the performer's
+calibration pose, so the avatar starts at the receiver's origin wherever the performer
+calibrated in the capture volume: :func:`calibration_origin`). Both are converted from
 egonorm's right-handed Y-up frame to Unity's left-handed one: position ``(x, y, z) ->
-(-x, y, z)``, quaternion ``(w, x, y, z) -> (x, -y, -z, w)``. Packets are built from
+(-x, y, z)``, quaternion ``(w, x, y, z) -> (x, -y, -z, w)``. For an avatar read from a VRM
+file this is the import convention of UniVRM, which VSeeFace and Warudo use: a VRM 1.0 file
+(facing +Z, read as is) maps glTF ``(x, y, z)`` to Unity ``(-x, y, z)``; a VRM 0.x file
+(facing -Z, turned half round on reading) maps it to ``(x, y, -z)``; so a receiver with the
+same model shows the pose egonorm computed. Packets are built from
 precomputed byte templates (python-osc's builders cost ~600 us per bundle here, the
 templates a few tens); tests check them byte for byte against python-osc.
 
@@ -117,6 +127,25 @@ class VmcBones:
         return quat.rotate(inv, Pb - Ppar), quat.mul(inv, N)
 
 
+#: Largest VMC datagram sent by default, bytes (VirtualMotionCapture's limit).
+VMC_MAX_DATAGRAM = 1200
+
+
+def calibration_origin(performer: Character, avatar: Character,
+                       rotations: NDArray[np.float64], translations: NDArray[np.float64]
+                       ) -> NDArray[np.float64]:
+    """Where the avatar's hips stand (x, 0, z), metres, egonorm axes, when the performer
+    holds the calibration frame ``rotations`` (J, 4) / ``translations`` (J, 3) (its raw
+    frame: the root where it was in the capture volume)."""
+    from egonorm_core.retarget import Retargeter
+
+    pose = Retargeter(performer, avatar, "copy").step(
+        np.ascontiguousarray(rotations, dtype=np.float64),
+        np.ascontiguousarray(translations, dtype=np.float64))
+    hips = pose.world_positions[avatar.humanoid.index("hips")]
+    return np.array([hips[0], 0.0, hips[2]])
+
+
 class VmcSender:
     """Sends one avatar's poses as VMC bundles to ``host:port`` over UDP.
 
@@ -126,10 +155,14 @@ class VmcSender:
         host, port: the receiver (VMC's usual port is 39539).
         metrics: drop counts (``vmc_send`` reason).
         clock: seconds for ``/VMC/Ext/T`` (relative to the sender's creation).
+        max_datagram: largest datagram, bytes (at least one bone message and the header).
+        origin: (3,) metres subtracted from the Hips position (None: the world origin);
+            :meth:`set_origin` changes it.
     """
 
     def __init__(self, avatar: str, character: Character, host: str, port: int,
-                 metrics: Metrics, clock: Clock) -> None:
+                 metrics: Metrics, clock: Clock, max_datagram: int = VMC_MAX_DATAGRAM,
+                 origin: NDArray[np.float64] | None = None) -> None:
         self.avatar = avatar
         self.address = (host, port)
         self.metrics = metrics
@@ -143,32 +176,69 @@ class VmcSender:
         root = _message_template("/VMC/Ext/Root/Pos", "sfffffff", "root") + \
             _F7.pack(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
         ok = _message_template("/VMC/Ext/OK", "i") + struct.pack(">i", 1)
-        self._head = b"#bundle\x00" + _IMMEDIATELY + _sized(root)
+        self._bundle = b"#bundle\x00" + _IMMEDIATELY
+        self._root = _sized(root)
         self._ok = _sized(ok)
         self._time = _message_template("/VMC/Ext/T", "f")
         self._bones = []
         for name in self.bones.unity:
             t = _message_template("/VMC/Ext/Bone/Pos", "sfffffff", name)
             self._bones.append(struct.pack(">i", len(t) + _F7.size) + t)
+        self._hips = self.bones.canonical.index("hips")
+        self.origin = np.zeros(3)
+        if origin is not None:
+            self.set_origin(origin)
+        # datagram plan: which bones go in which bundle (root first, T and OK last)
+        tail = 4 + len(self._time) + _F1.size + len(self._ok)
+        need = len(self._bundle) + max(len(self._root), tail) + max(
+            (len(b) + _F7.size for b in self._bones), default=0)
+        if max_datagram < need:
+            raise ValueError(f"VMC max_datagram {max_datagram} is too small: one bundle "
+                             f"needs {need} bytes")
+        self.max_datagram = max_datagram
+        self._plan: list[tuple[int, int]] = []
+        start, size = 0, len(self._bundle) + len(self._root)
+        for i, b in enumerate(self._bones):
+            if size + len(b) + _F7.size > max_datagram:
+                self._plan.append((start, i))
+                start, size = i, len(self._bundle)
+            size += len(b) + _F7.size
+        self._tail_alone = size + tail > max_datagram
+        self._plan.append((start, len(self._bones)))
 
-    def encode(self, pose: StreamPose) -> bytes:
-        """The bundle for one pose."""
+    def set_origin(self, origin: NDArray[np.float64]) -> None:
+        """Subtract ``origin`` (3,) metres, egonorm axes, from the sent Hips position."""
+        o = np.asarray(origin, dtype=np.float64).reshape(3)
+        if not np.all(np.isfinite(o)):
+            raise ValueError(f"VMC origin must be finite, got {o.tolist()}")
+        self.origin = o
+
+    def encode(self, pose: StreamPose) -> list[bytes]:
+        """The datagrams (OSC bundles, each at most ``max_datagram`` bytes) of one pose."""
         pos, rot = self.bones.local(pose.world_rotations, pose.world_positions)
+        pos[self._hips] -= self.origin
         values = np.concatenate([to_unity_position(pos), to_unity_rotation(rot)], axis=1)
-        parts = [self._head]
-        for head, row in zip(self._bones, values.tolist(), strict=True):
-            parts.append(head)
-            parts.append(_F7.pack(*row))
-        parts.append(_sized(self._time + _F1.pack(self.clock() - self.t0)))
-        parts.append(self._ok)
-        return b"".join(parts)
+        rows = values.tolist()
+        out = []
+        for k, (a, b) in enumerate(self._plan):
+            parts = [self._bundle, self._root] if k == 0 else [self._bundle]
+            for i in range(a, b):
+                parts.append(self._bones[i])
+                parts.append(_F7.pack(*rows[i]))
+            out.append(parts)
+        tail = [_sized(self._time + _F1.pack(self.clock() - self.t0)), self._ok]
+        if self._tail_alone:
+            out.append([self._bundle])
+        out[-1].extend(tail)
+        return [b"".join(p) for p in out]
 
     def __call__(self, pose: StreamPose) -> None:
         """Pipeline sink."""
         if pose.stream != self.avatar:
             return
         try:
-            self._sock.sendto(self.encode(pose), self.address)
+            for datagram in self.encode(pose):
+                self._sock.sendto(datagram, self.address)
             self.sent += 1
         except OSError as e:  # full buffer, unreachable receiver (ICMP), ...
             self.metrics.frames_dropped.inc("vmc_send")

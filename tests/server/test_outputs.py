@@ -7,13 +7,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from egonorm_server.characters import load_character, performer_from_clip
+from egonorm_server.characters import calibration_pose, load_character, performer_from_clip
 from egonorm_server.metrics import Metrics
 from egonorm_server.outputs import (
     UNITY_BONES,
     BvhRecorder,
     VmcBones,
     VmcSender,
+    calibration_origin,
     free_path,
     to_unity_position,
     to_unity_rotation,
@@ -67,27 +68,67 @@ def test_unity_conventions() -> None:
     assert UNITY_BONES["rightToes"] == "RightToes" and UNITY_BONES["upperChest"] == "UpperChest"
 
 
-def test_bundle_is_byte_identical_to_python_osc(performer: Character, motion: Motion) -> None:
+def _osc(addr: str, *args: str | int | float) -> bytes:
+    m = OscMessageBuilder(addr)
+    for a in args:
+        m.add_arg(a, "s" if isinstance(a, str) else "i" if isinstance(a, int) else "f")
+    return bytes(m.build().dgram)
+
+
+@pytest.mark.parametrize("max_datagram", [1200, 600, 65507])
+def test_bundles_are_byte_identical_to_python_osc(performer: Character, motion: Motion,
+                                                  max_datagram: int) -> None:
+    """The frame's messages, in order, across datagrams of at most ``max_datagram`` bytes,
+    each a bundle python-osc builds byte for byte the same; ``/VMC/Ext/OK`` last."""
     avatar = load_character("child")
-    sender = VmcSender("a", avatar, "127.0.0.1", 9, Metrics(), FakeClock())
+    sender = VmcSender("a", avatar, "127.0.0.1", 9, Metrics(), FakeClock(),
+                       max_datagram=max_datagram)
     pose = poses(performer, avatar, motion)[20]
     data = sender.encode(pose)
     pos, rot = sender.bones.local(pose.world_rotations, pose.world_positions)
-    b = OscBundleBuilder(IMMEDIATELY)
-
-    def msg(addr: str, *args: str | int | float) -> None:
-        m = OscMessageBuilder(addr)
-        for a in args:
-            m.add_arg(a, "s" if isinstance(a, str) else "i" if isinstance(a, int) else "f")
-        b.add_content(m.build())
-
-    msg("/VMC/Ext/Root/Pos", "root", 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
+    want = [_osc("/VMC/Ext/Root/Pos", "root", 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)]
     for name, p, q in zip(sender.bones.unity, to_unity_position(pos), to_unity_rotation(rot),
                           strict=True):
-        msg("/VMC/Ext/Bone/Pos", name, *map(float, p), *map(float, q))
-    msg("/VMC/Ext/T", 0.0)
-    msg("/VMC/Ext/OK", 1)
-    assert data == b.build().dgram
+        want.append(_osc("/VMC/Ext/Bone/Pos", name, *map(float, p), *map(float, q)))
+    want += [_osc("/VMC/Ext/T", 0.0), _osc("/VMC/Ext/OK", 1)]
+    got = []
+    for dg in data:
+        assert len(dg) <= max_datagram
+        bundle = OscBundle(dg)
+        msgs = [bytes(bundle.content(i).dgram) for i in range(bundle.num_contents)]
+        b = OscBundleBuilder(IMMEDIATELY)
+        for m in bundle:
+            b.add_content(m)
+        assert dg == b.build().dgram
+        got += msgs
+    assert got == want
+    # 22 bones of ~80 bytes: one datagram without a limit, two at VirtualMotionCapture's 1200
+    assert len(data) == {65507: 1, 1200: 2, 600: 4}[max_datagram]
+    with pytest.raises(ValueError, match="too small"):
+        VmcSender("a", avatar, "127.0.0.1", 9, Metrics(), FakeClock(), max_datagram=100)
+
+
+def test_origin_moves_the_hips_only(performer: Character, motion: Motion) -> None:
+    avatar = load_character("child")
+    pose = poses(performer, avatar, motion)[20]
+    plain = VmcSender("a", avatar, "127.0.0.1", 9, Metrics(), FakeClock())
+    moved = VmcSender("a", avatar, "127.0.0.1", 9, Metrics(), FakeClock(),
+                      origin=np.array([0.84, 0.0, 0.2]))
+
+    def bones(sender: VmcSender) -> dict[str, list[float]]:
+        out = {}
+        for dg in sender.encode(pose):
+            for m in OscBundle(dg):
+                if m.address == "/VMC/Ext/Bone/Pos":
+                    out[m.params[0]] = m.params[1:]
+        return out
+
+    a, b = bones(plain), bones(moved)
+    for name in a:
+        d = np.subtract(a[name], b[name])
+        # Unity X is egonorm -X: the origin's x = 0.84 shifts Unity X by -0.84
+        want = [-0.84, 0, 0.2, 0, 0, 0, 0] if name == "Hips" else [0.0] * 7
+        np.testing.assert_allclose(d, want, atol=1e-6)
 
 
 def test_vmc_over_udp_parsed_by_python_osc(performer: Character, motion: Motion) -> None:
@@ -103,11 +144,14 @@ def test_vmc_over_udp_parsed_by_python_osc(performer: Character, motion: Motion)
         sender(other)                                  # another avatar's stream: ignored
         clock.advance(0.5)
         sender(ps[30])
-        bundle = OscBundle(rx.recv(65536))
+        msgs = []
+        while not msgs or msgs[-1].address != "/VMC/Ext/OK":
+            dg = rx.recv(65536)
+            assert len(dg) <= 1200
+            msgs += list(OscBundle(dg))
     finally:
         rx.close()
         sender.close()
-    msgs = [bundle.content(i) for i in range(bundle.num_contents)]
     addrs = [m.address for m in msgs]
     assert addrs[0] == "/VMC/Ext/Root/Pos" and addrs[-2:] == ["/VMC/Ext/T", "/VMC/Ext/OK"]
     assert msgs[-1].params == [1] and msgs[-2].params[0] == pytest.approx(0.5)
@@ -257,6 +301,12 @@ def test_server_sends_vmc_to_a_python_osc_server(tmp_path: Path, performer: Char
     ref = Retargeter(performer, avatar, "copy").step(frame.rotations, frame.translations)
     bones = VmcBones(avatar)
     pos, rot = bones.local(ref.world_rotations, ref.world_positions)
+    # the default origin: where the avatar's hips stood in the calibration pose (frame 0 of
+    # the demo clip, the performer 0.84 m to the side), so the avatar arrives at the origin
+    origin = calibration_origin(performer, avatar, *calibration_pose(read_bvh(DEMO_BVH),
+                                                                     "auto", 0))
+    assert np.hypot(origin[0], origin[2]) > 0.5 and origin[1] == 0.0
+    pos[bones.canonical.index("hips")] -= origin
     assert list(got) == bones.unity
     for i, name in enumerate(bones.unity):
         np.testing.assert_allclose(got[name][:3], to_unity_position(pos[i]), atol=2e-6)
