@@ -262,7 +262,8 @@ def write_avatar(path: Path, kind: str, *, drop_bone: str | None = None,
     if kind == "vrm1":
         gltf.extensionsUsed = ["VRMC_vrm"]
         gltf.extensions = {"VRMC_vrm": {
-            "specVersion": "1.0", "meta": {"name": "egonorm test", "licenseUrl": "",
+            "specVersion": "1.0", "meta": {"name": "egonorm test",
+                                           "licenseUrl": "https://vrm.dev/licenses/1.0/",
                                            "avatarPermission": "everyone", "authors": ["t"]},
             "humanoid": {"humanBones": {b: {"node": i} for b, i in bones.items()}}}}
     elif kind == "vrm0":
