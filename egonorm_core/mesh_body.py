@@ -164,6 +164,7 @@ class AvatarCharacter(Character):
         fit: how far the fitted template is from the real mesh.
         model_kind: ``"vrm1"``, ``"vrm0"`` or ``"gltf"``; model_path: the file.
         bone_names: the file's humanoid bone name -> joint index.
+        joint_nodes: the glTF node index of each joint.
     """
 
     mesh: AvatarMesh | None = None
@@ -171,6 +172,7 @@ class AvatarCharacter(Character):
     model_kind: str = ""
     model_path: str = ""
     bone_names: Mapping[str, int] | None = None
+    joint_nodes: tuple[int, ...] = ()
 
 
 def _joint_regions(avatar: GltfAvatar, include_accessories: bool) -> NDArray[np.int32]:
@@ -350,8 +352,8 @@ def build_avatar_character(name: str, avatar: GltfAvatar,
     template = build_body_model(sk, h, Gw, Pw, base)
     # floor at the lowest body vertex: shift with floor_offset so the params stay consistent
     if body_overrides is None or body_overrides.floor_offset is None:
-        base = replace(base, floor_offset=floor - (template.floor_height
-                                                   - template.params.floor_offset))
+        derived = template.floor_height - float(template.params.floor_offset or 0.0)
+        base = replace(base, floor_offset=floor - derived)
         template = build_body_model(sk, h, Gw, Pw, base)
 
     # ---- template vertices onto the real surface
@@ -380,7 +382,8 @@ def build_avatar_character(name: str, avatar: GltfAvatar,
     fit = measure_fit(body, Gw, Pw, verts, trunk)
     return AvatarCharacter(name, sk, h, body, rot, trans, 1.0, ("ZYX",) * sk.num_joints,
                            description, mesh=mesh, fit=fit, model_kind=avatar.kind,
-                           model_path=avatar.source, bone_names=dict(avatar.bone_names))
+                           model_path=avatar.source, bone_names=dict(avatar.bone_names),
+                           joint_nodes=tuple(int(n) for n in avatar.joint_nodes))
 
 
 def _kept_mesh(verts: NDArray[np.float64], tris: NDArray[np.int32],

@@ -99,7 +99,8 @@ def cluster_decimate(verts: NDArray[np.float64], tris: NDArray[np.int32],
     are dropped.
 
     Returns:
-        ``(verts (V', 3) one input vertex per cell (the one nearest the cell's mean), tris (T', 3), source (V,) new index of each input
+        ``(verts (V', 3) one input vertex per cell (the one nearest the cell's mean),
+        tris (T', 3), source (V,) new index of each input
         vertex, -1 if unused)``. With ``budget >= T`` the mesh is returned unchanged.
     """
     used = np.unique(tris)

@@ -21,6 +21,7 @@ from websockets.asyncio.server import Server
 
 from egonorm_core.bvh import BvhClip, clip_to_motion, read_bvh
 from egonorm_core.character import Character
+from egonorm_core.mesh_body import AvatarCharacter
 from egonorm_core.retarget import Retargeter, RetargeterGroup
 from egonorm_core.skeleton import Motion
 
@@ -39,7 +40,7 @@ from .config import (
     is_loopback,
 )
 from .errors import ConfigError
-from .httpd import HttpRoutes
+from .httpd import AvatarFile, HttpRoutes
 from .ingest.adapters import BvhReplaySource, Decoder, SerialSource, UdpSource
 from .ingest.axis import AxisBinaryDecoder, AxisStringDecoder
 from .ingest.bvhlines import BvhLinesDecoder
@@ -196,6 +197,12 @@ class App:
                                                      self._avatars[a.name],
                                                      *self._calib_pose[performer]))
 
+    def _avatar_files(self) -> dict[str, AvatarFile]:
+        """The model files of the avatars read from VRM/glTF files, for the viewer."""
+        return {name: AvatarFile(Path(ch.model_path), ch.model_kind, ch.joint_nodes)
+                for name, ch in self._avatars.items()
+                if isinstance(ch, AvatarCharacter) and ch.model_path}
+
     def _decoder(self, p: PerformerConfig, fmt: str, stream: bool) -> Decoder:
         srv = self.config.server
         ch = self._base[p.name]
@@ -285,7 +292,8 @@ class App:
                                  health=self.health, control=self.calibrate, host=srv.host,
                                  ws_token=srv.token, control_token=self.control_token,
                                  control_loopback_only=loopback_only,
-                                 allowed_origins=srv.allowed_origins)
+                                 allowed_origins=srv.allowed_origins,
+                                 avatar_files=self._avatar_files())
         self.server = await start_server(self.hub, srv.host, srv.port, srv.max_message_bytes,
                                          self.routes.process_request)
         self.port = int(next(iter(self.server.sockets)).getsockname()[1])

@@ -154,9 +154,9 @@ def _from_toml(path: Path) -> Character:
     if "mesh" in doc and "model" not in doc:
         raise CharacterFileError(f"{path}: key 'mesh' only applies to a 'model' character")
     if "model" in doc:
-        extra = [k for k in ("units", "calibration_frame") if k in doc]
-        if extra:
-            raise CharacterFileError(f"{path}: key(s) {', '.join(map(repr, extra))} do not "
+        not_here = [k for k in ("units", "calibration_frame") if k in doc]
+        if not_here:
+            raise CharacterFileError(f"{path}: key(s) {', '.join(map(repr, not_here))} do not "
                                      "apply to a 'model' character")
         model = doc["model"]
         if not isinstance(model, str) or not model.lower().endswith(AVATAR_SUFFIXES):

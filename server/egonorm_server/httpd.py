@@ -14,6 +14,12 @@ Routes:
   ``/node_modules/three/...`` is served from ``web_root/node_modules/three`` so the viewer
   works offline; other ``node_modules`` paths, dot-files, ``..``, NUL, backslashes and
   symlinks leaving ``web_root`` are refused (404).
+- ``GET /avatars/index.json``: ``{stream: {"url", "kind", "nodes"}}`` for every avatar read
+  from a VRM/glTF file (``kind`` ``vrm1``/``vrm0``/``gltf``; ``nodes`` the glTF node index
+  of each skeleton joint, in the stream's joint order); ``GET /avatars/<stream>/<file>``
+  that file. Only those files are served, under the same rule as ``/metrics`` (loopback, or
+  the token off loopback): a user's avatar is theirs.
+- ``/node_modules/@pixiv/three-vrm/...`` is served like three (the VRM loader).
 - A WebSocket upgrade on ``/`` or ``/ws``: checked here, then handed to the hub.
 
 Access rules:
@@ -35,7 +41,8 @@ import asyncio
 import hmac
 import json
 import urllib.parse
-from collections.abc import Awaitable, Callable
+from collections.abc import Awaitable, Callable, Mapping
+from dataclasses import dataclass
 from http import HTTPStatus
 from pathlib import Path
 from typing import Any
@@ -56,10 +63,23 @@ CONTENT_TYPES: dict[str, str] = {
     ".ico": "image/x-icon", ".wasm": "application/wasm", ".txt": "text/plain; charset=utf-8",
     ".md": "text/plain; charset=utf-8", ".bvh": "text/plain; charset=utf-8",
     ".glb": "model/gltf-binary", ".gltf": "model/gltf+json", ".woff2": "font/woff2",
+    ".vrm": "model/gltf-binary",
 }
+#: npm packages under ``web_root/node_modules`` the viewer may load
+SERVED_PACKAGES: tuple[tuple[str, ...], ...] = (("three",), ("@pixiv", "three-vrm"))
 MAX_STATIC_BYTES = 32 * 2**20
+MAX_AVATAR_BYTES = 512 * 2**20
 
 Control = Callable[[str], Awaitable[dict[str, Any]]]
+
+
+@dataclass(frozen=True)
+class AvatarFile:
+    """An avatar's model file for the viewer: path, kind and the joint -> node indices."""
+
+    path: Path
+    kind: str
+    nodes: tuple[int, ...]
 
 
 def response(status: int, body: bytes | str, content_type: str = "text/plain; charset=utf-8",
@@ -86,7 +106,9 @@ def resolve_static(root: Path, url_path: str) -> Path | None:
     parts = [p for p in path.split("/") if p not in ("", ".")]
     if any(p == ".." or p.startswith(".") for p in parts):
         return None
-    if parts and parts[0] == "node_modules" and (len(parts) < 3 or parts[1] != "three"):
+    if parts and parts[0] == "node_modules" and not any(
+            tuple(parts[1:1 + len(pkg)]) == pkg and len(parts) > 1 + len(pkg)
+            for pkg in SERVED_PACKAGES):
         return None
     base = root.resolve()
     target = base.joinpath(*parts) if parts else base
@@ -130,12 +152,14 @@ class HttpRoutes:
         control_token: token the control endpoint needs.
         control_loopback_only: accept control requests only from loopback peers.
         allowed_origins: extra browser origins (lower case, no trailing slash).
+        avatar_files: stream name -> its model file (see ``/avatars/`` above).
     """
 
     def __init__(self, *, web_root: Path, metrics: Metrics,
                  health: Callable[[], dict[str, Any]], control: Control, host: str,
                  ws_token: str | None, control_token: str, control_loopback_only: bool,
-                 allowed_origins: tuple[str, ...] = ()) -> None:
+                 allowed_origins: tuple[str, ...] = (),
+                 avatar_files: Mapping[str, AvatarFile] | None = None) -> None:
         self.web_root = web_root
         self.metrics = metrics
         self.health = health
@@ -145,6 +169,7 @@ class HttpRoutes:
         self.control_token = control_token
         self.control_loopback_only = control_loopback_only
         self.allowed_origins = set(allowed_origins)
+        self.avatar_files = dict(avatar_files or {})
         self.port = 0
         self.rejected: dict[str, int] = {}
 
@@ -201,9 +226,13 @@ class HttpRoutes:
             return await self._calibrate(connection, request, query)
         if method != "GET":
             return response(405, "method not allowed\n", extra=(("Allow", "GET"),))
+        authorized = is_loopback(self.host) or token_ok(
+            query.get("token", [None])[0] or bearer(request.headers), self.ws_token)
+        if path.startswith("/avatars/"):
+            if not authorized:
+                return self._reject("avatar_token", 401, "token required")
+            return await self._avatar(path)
         if path in ("/healthz", "/metrics"):
-            authorized = is_loopback(self.host) or token_ok(
-                query.get("token", [None])[0] or bearer(request.headers), self.ws_token)
             if path == "/healthz":
                 return json_response(200, self.health() if authorized else {"status": "ok"})
             if not authorized:
@@ -222,6 +251,29 @@ class HttpRoutes:
             return response(404, "not found\n")
         ctype = CONTENT_TYPES.get(file.suffix.lower(), "application/octet-stream")
         return response(200, data, ctype)
+
+    def avatar_url(self, stream: str) -> str:
+        """Where the viewer fetches ``stream``'s model file."""
+        f = self.avatar_files[stream]
+        return (f"/avatars/{urllib.parse.quote(stream, safe='')}/"
+                f"{urllib.parse.quote(f.path.name, safe='')}")
+
+    async def _avatar(self, path: str) -> Response:
+        if path == "/avatars/index.json":
+            return json_response(200, {s: {"url": self.avatar_url(s), "kind": f.kind,
+                                           "nodes": list(f.nodes)}
+                                       for s, f in self.avatar_files.items()})
+        parts = path.split("/")
+        stream = urllib.parse.unquote(parts[2]) if len(parts) == 4 else ""
+        f = self.avatar_files.get(stream)
+        if f is None or self.avatar_url(stream) != path:
+            return response(404, "not found\n")
+        try:
+            data = await asyncio.to_thread(_read_capped, f.path, MAX_AVATAR_BYTES)
+        except OSError:
+            return response(404, "not found\n")
+        return response(200, data, CONTENT_TYPES.get(f.path.suffix.lower(),
+                                                     "application/octet-stream"))
 
     async def _calibrate(self, connection: ServerConnection, request: Request,
                          query: dict[str, list[str]]) -> Response:
@@ -242,7 +294,7 @@ class HttpRoutes:
         return json_response(200, result)
 
 
-def _read_capped(path: Path) -> bytes:
-    if path.stat().st_size > MAX_STATIC_BYTES:
+def _read_capped(path: Path, cap: int = MAX_STATIC_BYTES) -> bytes:
+    if path.stat().st_size > cap:
         raise OSError("file too large")
     return path.read_bytes()

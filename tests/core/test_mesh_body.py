@@ -123,7 +123,8 @@ def test_mesh_settings_in_a_character_file(tmp_path: Path, vrm: Path) -> None:
                  encoding="utf-8")
     ch = load_character(f)
     assert isinstance(ch, AvatarCharacter) and ch.body.hand_radius == 0.05
-    assert ch.mesh is not None and ch.mesh.tris.shape[0] <= 500 + MIN_REGION_TRIANGLES * B.NUM_REGIONS
+    limit = 500 + MIN_REGION_TRIANGLES * B.NUM_REGIONS
+    assert ch.mesh is not None and ch.mesh.tris.shape[0] <= limit
     f.write_text(f'model = "{vrm}"\n[mesh]\nbudget = 5\n', encoding="utf-8")
     with pytest.raises(CharacterFileError, match=r"\[mesh\]: unknown key\(s\) budget"):
         load_character(f)

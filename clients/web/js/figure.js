@@ -1,5 +1,6 @@
 // One stream drawn in the scene: its body model (head/torso mesh skinned rigidly per vertex,
-// limb capsules, hand and foot spheres), its skeleton (lines and joint dots) and a label.
+// limb capsules, hand and foot spheres), its skeleton (lines and joint dots), a label and,
+// for an avatar read from a VRM/glTF file, that model (attachModel; see avatar_model.js).
 // `setPose` stores the latest pose; `update` applies it (once per rendered frame).
 
 import * as THREE from 'three';
@@ -131,6 +132,13 @@ export class Figure {
     this.pending = pose;
   }
 
+  // Show the avatar's own model (an AvatarModel), posed with the figure from now on.
+  attachModel(model) {
+    this.model = model;
+    this.group.add(model.root);
+    if (this.lastRot) model.setPose(this.lastRot, this.P);
+  }
+
   // Apply the latest pose; returns true when something changed.
   update() {
     const pose = this.pending;
@@ -142,6 +150,8 @@ export class Figure {
     }
     worldRotations(parents, pose.rot, this.G);
     this.P.set(pose.pos);
+    this.lastRot = pose.rot;
+    if (this.model) this.model.setPose(pose.rot, this.P);
     skinVertices(this.info.body.vertJoint, this.info.body.vertLocal, this.G, this.P, this.verts);
     this.contacts = contactsFromServer(pose.contacts, this.info.body.regions)
       ?? this.finder.find(this.P, this.verts);
@@ -242,6 +252,7 @@ export class Figure {
   }
 
   dispose() {
+    if (this.model) this.model.dispose();
     this.group.removeFromParent();
     this.label.element.remove();
     this.mesh.geometry.dispose();

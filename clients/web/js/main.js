@@ -2,6 +2,7 @@
 // Poses are applied once per rendered frame (the latest pose of each stream wins).
 
 import * as THREE from 'three';
+import { fetchAvatarIndex, loadAvatarModel } from './avatar_model.js';
 import { Connection, serverUrl } from './connection.js';
 import { Figure } from './figure.js';
 import { Hud, Stats } from './hud.js';
@@ -28,12 +29,13 @@ try {
 
 const figures = new Map();
 const visible = new Set();
-const view = { bodies: true, skeletons: true, labels: true };
+const view = { bodies: true, skeletons: true, labels: true, avatarMesh: true };
 let paused = false; // poses keep being received and counted, but the figures hold still
 let connection;
 
 const panel = new Panel(document.getElementById('panel'), {
-  views: [['bodies', 'bodies', true], ['skeletons', 'skeletons', true],
+  views: [['bodies', 'bodies', true], ['avatarMesh', 'avatar mesh (VRM/glTF)', true],
+    ['skeletons', 'skeletons', true],
     ['labels', 'labels', true], ['follow', 'camera follows', true],
     ['turn', 'turn with the performer', true], ['paused', 'pause (space)', false]],
   onChoose: (names) => choose(names),
@@ -68,7 +70,9 @@ window.egonormViewer = { figures, setPaused, get stage() { return stage; } };
 function applyView(fig) {
   const shown = visible.has(fig.info.name);
   fig.group.visible = shown;
-  fig.body.visible = view.bodies;
+  // an avatar read from a VRM/glTF file shows its own mesh or the body model (a toggle)
+  fig.body.visible = view.bodies && !(fig.model && view.avatarMesh);
+  if (fig.model) fig.model.root.visible = view.bodies && view.avatarMesh;
   fig.skeleton.visible = view.skeletons;
   fig.label.visible = view.labels;
 }
@@ -111,6 +115,34 @@ function onHello(hello) {
   }));
   stage.layout(rows);
   choose(panel.chosen());
+  attachModels();
+}
+
+// Load the model files of the avatars that have one and attach them to their figures.
+async function attachModels() {
+  let index;
+  try {
+    index = await fetchAvatarIndex(window.location);
+  } catch (err) {
+    stats.error(err);
+    return;
+  }
+  stats.public.models = stats.public.models ?? {};
+  for (const [name, entry] of Object.entries(index)) {
+    const fig = figures.get(name);
+    if (!fig) continue;
+    stats.public.models[name] = 'loading';
+    try {
+      const model = await loadAvatarModel(entry, window.location);
+      if (figures.get(name) !== fig) { model.dispose(); continue; } // a newer hello came
+      fig.attachModel(model);
+      applyView(fig);
+      stats.public.models[name] = 'loaded';
+    } catch (err) {
+      stats.public.models[name] = `error: ${err?.message ?? err}`;
+      stats.error(err);
+    }
+  }
 }
 
 // Show and subscribe to these streams (sent after every hello too: it asks for bundles).
