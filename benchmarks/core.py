@@ -5,6 +5,13 @@ time with a cold and a warm numba cache.
 
 The 31-joint CMU skeleton is the bundled demo clip; the 100-joint Reallusion CC skeleton
 comes from ../shared/mocap (skipped with a note when absent).
+
+Mesh-surface avatar (``kind = "mesh_avatar"``): the test VRM of ``tests/avatar_builder.py``
+(written to a temporary file; skipped with a note outside a checkout) with its body fitted to
+its mesh at the default triangle budget, against the same skeleton with the plain template
+body (the capsule body model), one avatar, egonorm, in the same run; and the cost of posing
+its kept (decimated) real mesh per frame (``place_vertices_into``), which the core does not
+need per frame.
 """
 
 from __future__ import annotations
@@ -137,6 +144,59 @@ def _warmup_times() -> list[dict[str, Any]]:
     return out
 
 
+def _mesh_avatar(frames: int, stream: Any) -> list[dict[str, Any]]:
+    """The ``mesh_avatar`` records (see the module docstring)."""
+    import importlib.util
+
+    from egonorm_core.body import build_body_model, place_vertices_into
+    from egonorm_core.character import Character
+    from egonorm_server.characters import load_character
+
+    builder = REPO / "tests" / "avatar_builder.py"
+    if not builder.is_file():
+        print(f"note: {builder} not found (not a checkout): mesh avatar row skipped",
+              file=stream)
+        return []
+    spec = importlib.util.spec_from_file_location("avatar_builder", builder)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    motion, perf = _load(CMU)
+    with tempfile.TemporaryDirectory() as d:
+        mesh_char = load_character(mod.write_avatar(Path(d) / "bench.vrm", "vrm1"))
+    G0, P0 = mesh_char.rest_world()
+    plain = Character(mesh_char.name + "-capsules", mesh_char.skeleton, mesh_char.humanoid,
+                      build_body_model(mesh_char.skeleton, mesh_char.humanoid, G0, P0),
+                      mesh_char.rest_rotations, mesh_char.rest_translations)
+    out: list[dict[str, Any]] = []
+    for label, ch in (("capsule body", plain), ("mesh-fitted body", mesh_char)):
+        rt = Retargeter(perf, ch, "egonorm")
+        rt.warmup()
+        _time_steps([rt], motion, 20)
+        out.append({"kind": "mesh_avatar", "body": label, "method": "egonorm",
+                    "skeleton": "cmu31", "avatar_joints": ch.skeleton.num_joints,
+                    **summary_us(_time_steps([rt], motion, frames))})
+    mesh = getattr(mesh_char, "mesh", None)
+    assert mesh is not None
+    rt = Retargeter(perf, mesh_char, "egonorm")
+    buf = np.empty((mesh.vert_joint.shape[0], 3))
+    samples = np.empty(frames, dtype=np.int64)
+    for f in range(frames):
+        pose = rt.step(motion.rotations[f % motion.num_frames],
+                       motion.translations[f % motion.num_frames])
+        t0 = time.perf_counter_ns()
+        place_vertices_into(mesh.vert_joint, mesh.vert_local, pose.world_rotations,
+                            pose.world_positions, buf)
+        samples[f] = time.perf_counter_ns() - t0
+    out.append({"kind": "mesh_avatar", "body": "pose kept real mesh", "method": "-",
+                "skeleton": "cmu31", "vertices": int(mesh.vert_joint.shape[0]),
+                "triangles": int(mesh.tris.shape[0]), **summary_us(samples)})
+    print(table(out, [("body", "mesh avatar", ""), ("method", "method", ""),
+                      ("median_us", "median us", ".1f"), ("p99_us", "p99 us", ".1f")]),
+          file=stream)
+    return out
+
+
 def run(quick: bool = False, json_path: str | None = None, pin_cpu: int | None = 0,
         stream: Any = None) -> list[dict[str, Any]]:
     """Run the benchmark; returns (and optionally writes) the records."""
@@ -183,6 +243,7 @@ def run(quick: bool = False, json_path: str | None = None, pin_cpu: int | None =
                     rec["numpy_reference_median_us"] = ref["median_us"]
                     rec["speedup_vs_numpy_reference"] = ref["median_us"] / rec["median_us"]
                 records.append(rec)
+    records.extend(_mesh_avatar(frames, stream))
     records.extend(_warmup_times())
     steps = [r for r in records if r["kind"] == "step"]
     print(table(steps, [("method", "method", ""), ("skeleton", "skeleton", ""),
