@@ -95,6 +95,7 @@ class App:
         self.source_addresses: dict[str, tuple[str, int]] = {}
         self.recorders: list[BvhRecorder] = []
         self.vmc: list[VmcSender] = []
+        self._vmc_origin: list[tuple[str, VmcSender]] = []   # (performer, sender) to re-origin
         self.port = 0
         self.started_at = clock()
         self._base: dict[str, Character] = {}
@@ -182,19 +183,18 @@ class App:
             elif isinstance(o, VmcOutputConfig):
                 sender = VmcSender(a.name, ch, o.host, o.port, self.metrics, self.clock,
                                    o.max_datagram)
+                self.vmc.append(sender)
                 if o.origin == "calibration":
+                    self._vmc_origin.append((a.performer, sender))
                     sender.set_origin(calibration_origin(self._performers[a.performer], ch,
                                                          *self._calib_pose[a.performer]))
-                self.vmc.append(sender)
 
     def _vmc_origins(self, performer: str) -> None:
         """Move the calibration origin of the VMC outputs of ``performer``'s avatars."""
-        for o, sender in zip((x for x in self.config.outputs
-                              if isinstance(x, VmcOutputConfig)), self.vmc, strict=True):
-            a = next(x for x in self.config.avatars if x.name == o.avatar)
-            if a.performer == performer and o.origin == "calibration":
+        for p, sender in self._vmc_origin:
+            if p == performer:
                 sender.set_origin(calibration_origin(self._performers[performer],
-                                                     self._avatars[a.name],
+                                                     self._avatars[sender.avatar],
                                                      *self._calib_pose[performer]))
 
     def _avatar_files(self) -> dict[str, AvatarFile]:

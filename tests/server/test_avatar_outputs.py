@@ -122,3 +122,57 @@ def test_vmc_replayed_by_a_unity_receiver(tmp_path: Path, kind: str) -> None:
             world[i] = quat.mul(world[par], local)
             pos[i] = pos[par] + quat.rotate(world[par], U0[j] - U0[jp])
         np.testing.assert_allclose(pos[i], want[j], atol=2e-5, err_msg=c)
+
+
+def test_vmc_origin_follows_a_recalibration(tmp_path: Path) -> None:
+    """With the default ``origin = "calibration"`` a receiver sees the avatar at its origin
+    when the performer stands where they calibrated, wherever that is in the volume."""
+    import asyncio
+
+    from egonorm_server.ingest.native import encode_frame
+    from live_helpers import demo_motion, started, udp_config
+
+    avatar_file = write_avatar(tmp_path / "me.vrm", "vrm1")
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    rx.settimeout(10.0)
+    cfg = udp_config(tmp_path, avatars=[{"name": "me", "character": str(avatar_file),
+                                         "method": "copy"}],
+                     outputs=[{"type": "vmc", "avatar": "me", "host": "127.0.0.1",
+                               "port": rx.getsockname()[1]}])
+    motion = demo_motion(1)
+    rot, trans = motion.rotations[0], motion.translations[0].copy()
+    trans[0, 0] += 1.5                         # the performer steps 1.5 m to the side
+
+    def hips() -> np.ndarray:
+        got: dict[str, list[float]] = {}
+        done = False
+        while not done:
+            for m in OscBundle(rx.recv(65536)):
+                if m.address == "/VMC/Ext/Bone/Pos":
+                    got[m.params[0]] = m.params[1:]
+                done = done or m.address == "/VMC/Ext/OK"
+        return np.array(got["Hips"][:3])
+
+    async def main() -> tuple[np.ndarray, np.ndarray]:
+        app = await started(cfg)
+        try:
+            sk = app.pipeline.performers["p"].character.skeleton  # type: ignore[union-attr]
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+                s.sendto(encode_frame("p", sk, rot, trans, seq=1), app.source_addresses["p"])
+                before = await asyncio.to_thread(hips)
+                await app.calibrate("p")
+                s.sendto(encode_frame("p", sk, rot, trans, seq=2), app.source_addresses["p"])
+                after = await asyncio.to_thread(hips)
+            return before, after
+        finally:
+            await app.stop()
+
+    try:
+        before, after = asyncio.run(main())
+    finally:
+        rx.close()
+    # calibrated at frame 0's place: the step shows (Unity X is egonorm -X), scaled to the
+    # avatar; calibrated here: the avatar is back at the origin, its hips at their height
+    assert before[0] < -1.0 and abs(before[2]) < 0.3, before
+    assert np.hypot(after[0], after[2]) < 1e-3 and after[1] > 0.8, after
