@@ -9,7 +9,9 @@ keeps the template's topology; what changes is where its vertices lie:
    belly, chest/upperChest/shoulders -> chest, neck/head -> head, each arm and leg segment,
    hands and feet; fingers and toes with their hand or foot). A joint is an *accessory* when
    it is neither mapped nor listed as a humanoid bone by the VRM file (fingers, eyes, jaw),
-   nor below a hand or foot, nor a twist/roll helper: hair, skirts, capes, props. Vertices
+   nor below an arm, leg, hand or foot joint (twist and adjustment bones, fingers, toes),
+   nor a twist/roll/share helper elsewhere: hair and skirts (below the head and hips),
+   capes, props. Vertices
    with at least ``accessory_weight`` of their skin weight on accessories are left out of
    the body unless ``include_accessories`` (then they go with the region of the accessory's
    nearest mapped ancestor).
@@ -54,7 +56,8 @@ from numpy.typing import NDArray
 from . import body as B
 from . import quat
 from .body import BodyModel, BodyParams, build_body_model
-from .character import Character, _world
+from .character import Character
+from .fk import fk_into
 from .gltf import GltfAvatar
 from .humanoid import HumanoidMap
 from .mesh_query import closest_points, cluster_decimate, ray_hits
@@ -78,6 +81,11 @@ MAX_FACET_SHIFT = 0.03
 MIN_REGION_TRIANGLES = 48
 #: regions of the template's closed head/torso mesh
 TRUNK_REGIONS: tuple[int, ...] = (B.HEAD, B.CHEST, B.BELLY, B.PELVIS)
+#: unmapped joints below these regions' joints are body (twist/adjust bones, fingers, toes)
+_LIMB_REGIONS = frozenset({B.LEFT_UPPER_ARM, B.LEFT_LOWER_ARM, B.RIGHT_UPPER_ARM,
+                           B.RIGHT_LOWER_ARM, B.LEFT_UPPER_LEG, B.LEFT_LOWER_LEG,
+                           B.RIGHT_UPPER_LEG, B.RIGHT_LOWER_LEG, B.LEFT_HAND, B.RIGHT_HAND,
+                           B.LEFT_FOOT, B.RIGHT_FOOT})
 _HELPER_RE = re.compile(r"twist|roll|share", re.IGNORECASE)
 #: interior barycentric samples per template triangle for :class:`MeshFit`
 _SAMPLES = np.array([[1 / 3, 1 / 3, 1 / 3], [2 / 3, 1 / 6, 1 / 6], [1 / 6, 2 / 3, 1 / 6],
@@ -190,8 +198,8 @@ def _joint_regions(avatar: GltfAvatar, include_accessories: bool) -> NDArray[np.
         if p < 0:
             continue
         parent_region = out[p]
-        in_limb_end = parent_region in (B.LEFT_HAND, B.RIGHT_HAND, B.LEFT_FOOT, B.RIGHT_FOOT)
-        body = kind[p] == 0 and (j in listed or in_limb_end
+        on_limb = parent_region in _LIMB_REGIONS
+        body = kind[p] == 0 and (j in listed or on_limb
                                  or bool(_HELPER_RE.search(sk.names[j])))
         kind[j] = 0 if body else 1
         out[j] = parent_region if (body or include_accessories) else -1
@@ -306,7 +314,10 @@ def build_avatar_character(name: str, avatar: GltfAvatar,
     s = settings or MeshBodySettings()
     sk, h = avatar.skeleton, avatar.humanoid
     rot, trans = avatar.rest_rotations, avatar.rest_translations
-    Gw, Pw = _world(sk, rot, trans)
+    Gw = np.empty((sk.num_joints, 4))
+    Pw = np.empty((sk.num_joints, 3))
+    fk_into(sk.parents, np.ascontiguousarray(rot, dtype=np.float64),
+            np.ascontiguousarray(trans, dtype=np.float64), Gw, Pw)
     joint_region = _joint_regions(avatar, s.include_accessories)
     accessory = joint_region[avatar.skin_joints] < 0
     acc_weight = np.where(accessory, avatar.skin_weights, 0.0).sum(axis=1)
