@@ -148,9 +148,10 @@ def _mesh_avatar(frames: int, stream: Any) -> list[dict[str, Any]]:
     """The ``mesh_avatar`` records (see the module docstring)."""
     import importlib.util
 
+    from egonorm_server.characters import load_character
+
     from egonorm_core.body import build_body_model, place_vertices_into
     from egonorm_core.character import Character
-    from egonorm_server.characters import load_character
 
     builder = REPO / "tests" / "avatar_builder.py"
     if not builder.is_file():
