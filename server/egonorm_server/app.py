@@ -21,12 +21,13 @@ from websockets.asyncio.server import Server
 
 from egonorm_core.bvh import BvhClip, clip_to_motion, read_bvh
 from egonorm_core.character import Character
+from egonorm_core.mesh_body import AvatarCharacter
 from egonorm_core.retarget import Retargeter, RetargeterGroup
 from egonorm_core.skeleton import Motion
 
 from . import calibration as calib
 from .broadcast import Hub, start_server
-from .characters import load_character, performer_from_clip
+from .characters import calibration_pose, load_character, performer_from_clip
 from .config import (
     AvatarConfig,
     BvhOutputConfig,
@@ -39,14 +40,14 @@ from .config import (
     is_loopback,
 )
 from .errors import ConfigError
-from .httpd import HttpRoutes
+from .httpd import AvatarFile, HttpRoutes
 from .ingest.adapters import BvhReplaySource, Decoder, SerialSource, UdpSource
 from .ingest.axis import AxisBinaryDecoder, AxisStringDecoder
 from .ingest.bvhlines import BvhLinesDecoder
 from .ingest.native import NativeDecoder
 from .ingest.vmc import VmcDecoder
 from .metrics import Metrics
-from .outputs import BvhRecorder, VmcSender
+from .outputs import BvhRecorder, VmcSender, calibration_origin
 from .pipeline import PerformerRuntime, Pipeline, performer_stream
 from .protocol import avatar_info, encode_hello, performer_info
 from .source_watch import watch
@@ -95,11 +96,14 @@ class App:
         self.source_addresses: dict[str, tuple[str, int]] = {}
         self.recorders: list[BvhRecorder] = []
         self.vmc: list[VmcSender] = []
+        self._vmc_origin: list[tuple[str, VmcSender]] = []   # (performer, sender) to re-origin
         self.port = 0
         self.started_at = clock()
         self._base: dict[str, Character] = {}
         self._clips: dict[str, BvhClip] = {}
         self._avatars: dict[str, Character] = {}
+        self._calib_pose: dict[str, tuple[Any, Any]] = {}    # raw calibration frame
+        self._performers: dict[str, Character] = {}
         self._tasks: list[asyncio.Task[None]] = []
         self._calib_lock = asyncio.Lock()
         self.token_file: Path | None = None
@@ -114,6 +118,7 @@ class App:
         self._clips[p.name] = clip
         base = performer_from_clip(clip, p.units, p.calibration_frame, name=p.name)
         self._base[p.name] = base
+        self._calib_pose[p.name] = calibration_pose(clip, p.units, p.calibration_frame)
         return base
 
     def _retargeters(self, performer: str, character: Character
@@ -147,10 +152,12 @@ class App:
             if cal is not None:
                 try:
                     character = calib.calibrated(character, cal)
+                    self._calib_pose[p.name] = (cal.rotations, cal.translations)
                     log.info("performer %s: calibration loaded from %s", p.name,
                              self.calibration_file)
                 except ValueError as e:
                     log.warning("performer %s: stored calibration ignored: %s", p.name, e)
+            self._performers[p.name] = character
             rt = PerformerRuntime(p.name, character, self._retargeters(p.name, character),
                                   self.clock, self.config.server.stale_after_s)
             runtimes.append(rt)
@@ -175,8 +182,27 @@ class App:
                 self.recorders.append(BvhRecorder(a.name, ch, o.path, clip.frame_time,
                                                   clip.frame_time_text))
             elif isinstance(o, VmcOutputConfig):
-                self.vmc.append(VmcSender(a.name, ch, o.host, o.port, self.metrics,
-                                          self.clock))
+                sender = VmcSender(a.name, ch, o.host, o.port, self.metrics, self.clock,
+                                   o.max_datagram)
+                self.vmc.append(sender)
+                if o.origin == "calibration":
+                    self._vmc_origin.append((a.performer, sender))
+                    sender.set_origin(calibration_origin(self._performers[a.performer], ch,
+                                                         *self._calib_pose[a.performer]))
+
+    def _vmc_origins(self, performer: str) -> None:
+        """Move the calibration origin of the VMC outputs of ``performer``'s avatars."""
+        for p, sender in self._vmc_origin:
+            if p == performer:
+                sender.set_origin(calibration_origin(self._performers[performer],
+                                                     self._avatars[sender.avatar],
+                                                     *self._calib_pose[performer]))
+
+    def _avatar_files(self) -> dict[str, AvatarFile]:
+        """The model files of the avatars read from VRM/glTF files, for the viewer."""
+        return {name: AvatarFile(Path(ch.model_path), ch.model_kind, ch.joint_nodes)
+                for name, ch in self._avatars.items()
+                if isinstance(ch, AvatarCharacter) and ch.model_path}
 
     def _decoder(self, p: PerformerConfig, fmt: str, stream: bool) -> Decoder:
         srv = self.config.server
@@ -268,7 +294,8 @@ class App:
                                  health=self.health, control=self.calibrate, host=srv.host,
                                  ws_token=srv.token, control_token=self.control_token,
                                  control_loopback_only=loopback_only,
-                                 allowed_origins=srv.allowed_origins)
+                                 allowed_origins=srv.allowed_origins,
+                                 avatar_files=self._avatar_files())
         self.server = await start_server(self.hub, srv.host, srv.port, srv.max_message_bytes,
                                          self.routes.process_request)
         self.port = int(next(iter(self.server.sockets)).getsockname()[1])
@@ -337,6 +364,9 @@ class App:
                                          frame.translations.astype(float).copy(), rt.last_seq)
             character, rts = await asyncio.to_thread(self._recalibrate, performer, cal)
             rt.replace(character, rts)
+            self._performers[performer] = character
+            self._calib_pose[performer] = (cal.rotations, cal.translations)
+            self._vmc_origins(performer)
             chars = {n: (character if n == performer else r.character)
                      for n, r in self.pipeline.performers.items()}
             self._hello(chars, resend=True)
