@@ -358,7 +358,7 @@ def decode_effector(e: int, G: NDArray[np.float64], P: NDArray[np.float64],
                     coef: NDArray[np.float64], tau: NDArray[np.float64],
                     lam: NDArray[np.float64], normalized: bool, tfloor: float,
                     radd: float, fadd: float, effseg: NDArray[np.float64],
-                    hseg: NDArray[np.float64]) -> tuple[float, float, float]:
+                    hseg: NDArray[np.float64], src_len: float) -> tuple[float, float, float]:
     """Target position of effector ``e`` on the avatar (METHOD.md §3, Eq. 4).
 
     ``G``/``P``/``verts``/``tri_frames`` describe the avatar's current pose, ``seg_len`` its
@@ -371,7 +371,10 @@ def decode_effector(e: int, G: NDArray[np.float64], P: NDArray[np.float64],
     ``rd`` the performer's) that the encoder subtracted. ``effseg`` (4, 4) is the avatar's
     effector segments (direction in the joint frame, length), ``hseg`` the encoder's segment
     parameters: each component's decoded point is the avatar's effector point at the same
-    s, and the joint's target is that point minus s * L' * d' (d' from the current pose).
+    s, and the joint's target is that point minus s * src_len * (tau' / tau) * d' (d' from
+    the current pose, ``src_len`` the performer's segment length): the offset is scaled
+    like the vector it is part of, so turning the hand about the wrist moves the decoded
+    point and the offset alike and leaves the joint where it was.
     Returns p*_e = sum_k lam_k (x'_k + v'_k) [m].
     """
     je = eff[e]
@@ -402,7 +405,7 @@ def decode_effector(e: int, G: NDArray[np.float64], P: NDArray[np.float64],
             fw, fx, fy, fz = _frame_quat(G, fcorr, cap_j0[idx])
             wx, wy, wz = qrot_s(fw, fx, fy, fz, hx, hy, hz)
         else:
-            xx, xy, xz = ex + sl_k * dx, floor_h, ez + sl_k * dz
+            xx, xy, xz = ex, floor_h, ez      # plus the offset's horizontal part, below
             wx, wy, wz = hx, hy, hz
         if normalized:
             # Eq. 4 with the same floor as the encoder's Eq. 3
@@ -420,9 +423,13 @@ def decode_effector(e: int, G: NDArray[np.float64], P: NDArray[np.float64],
         lk = lam[e, k]
         add = radd + fadd if typ == COMP_FLOOR else radd
         ln = add + tp * vlen[e, k] if (hx != 0.0 or hy != 0.0 or hz != 0.0) else 0.0
-        ox += lk * (xx + ln * wx - sl_k * dx)
-        oy += lk * (xy + ln * wy - sl_k * dy)
-        oz += lk * (xz + ln * wz - sl_k * dz)
+        so = hseg[e, k, 0] * src_len * tp / tau[e, k]
+        if typ == COMP_FLOOR:
+            xx += so * dx
+            xz += so * dz
+        ox += lk * (xx + ln * wx - so * dx)
+        oy += lk * (xy + ln * wy - so * dy)
+        oz += lk * (xz + ln * wz - so * dz)
     return ox, oy, oz
 
 

@@ -185,22 +185,21 @@ def decode_ref(enc: RefEncoding, G: NDArray, P: NDArray, fcorr: NDArray, verts: 
                tris: NDArray, caps: NDArray, cap_r: NDArray, floor_h: float, eff: int,
                comps: NDArray, paths: list[list[int]], normalized: bool = True,
                tfloor: float = 0.05, radd: float = 0.0, fadd: float = 0.0,
-               segment: NDArray | None = None) -> NDArray:
+               segment: NDArray | None = None, src_length: float = 0.0) -> NDArray:
     """Target position (3,) of the effector on the posed avatar (Eq. 4, weighted);
     ``radd`` is the effector radius added back with the surface-gap setting, ``fadd`` the
     avatar's standing gap added back for the floor; ``segment`` the avatar's effector
-    segment (as in :func:`encode_ref`): the joint's target is each component's point minus
-    the avatar's segment offset at the encoded parameter."""
+    segment (as in :func:`encode_ref`): each component's point is the avatar's segment
+    point at the encoded parameter, and the joint's target is it minus the offset
+    ``s * src_length * tau' / tau`` along the avatar's segment direction."""
     out = np.zeros(3)
     length = 0.0 if segment is None else float(segment[3])
     d = to_matrix(G[eff]) @ (np.zeros(3) if segment is None else segment[:3])
     for k, (kind, idx) in enumerate(comps):
-        off = (0.0 if enc.hs is None else enc.hs[k]) * length * d
-        x = ref_point(kind, idx, G, P, fcorr, verts, tris, caps, cap_r, floor_h, enc.ref[k],
-                      enc.rloc[k], P[eff] + off)
+        s_k = 0.0 if enc.hs is None else enc.hs[k]
         if normalized:
             lens = np.linalg.norm(np.diff(P[paths[k]], axis=0), axis=1)
-            hl = 0.0 if enc.hs is None else enc.hs[k] * length
+            hl = s_k * length
             hc = 0.0 if enc.hc is None else enc.hc[k]
             tau = max(float(lens @ enc.coef[k, : len(lens)]) + hl * hc,
                       tfloor * (float(lens.sum()) + hl), 1e-12)
@@ -212,6 +211,9 @@ def decode_ref(enc: RefEncoding, G: NDArray, P: NDArray, fcorr: NDArray, verts: 
             w = to_matrix(_qmul(G[caps[idx][0]], fcorr[caps[idx][0]])) @ enc.vloc[k]
         else:
             w = enc.vloc[k]
+        off = s_k * src_length * (tau / enc.tau[k]) * d
+        x = ref_point(kind, idx, G, P, fcorr, verts, tris, caps, cap_r, floor_h, enc.ref[k],
+                      enc.rloc[k], P[eff] + off)
         add = radd + (fadd if kind == COMP_FLOOR else 0.0)
         length_k = add + tau * enc.vlen[k] if np.any(enc.vloc[k] != 0) else 0.0
         out += enc.lam[k] * (x + length_k * w - off)

@@ -339,7 +339,7 @@ def solve_frame(src_G: NDArray[np.float64], src_P: NDArray[np.float64],
                                          limbs_t[:, 2], ncomp, ctype, cidx, plen, pseg,
                                          seg_len_t, ref, rloc, vloc, vlen, coef, tau, lam,
                                          flag != FLAG_RD, params[3], radd, fadd, effseg_t,
-                                         hseg)
+                                         hseg, effseg_s[e, 3])
             # far from every component the performer's own limb directions: blend towards
             # the copy pose as the performer's gap grows from far0 to far1 (of its height)
             a = _far_weight(egap[e] * inv_hs, far0, far1)

@@ -113,7 +113,8 @@ def test_kernels_equal_numpy_reference(thinker, target: str) -> None:
                               tgt.body.cap_radius, tgt.body.floor_height,
                               int(a["limbs_t"][e, 2]), comps, paths_t, True,
                               settings.tau_floor, a["eff_r_t"][e],
-                              a["params"][eg.P_FLOOR_GAP_T + e], a["effseg_t"][e])
+                              a["params"][eg.P_FLOOR_GAP_T + e], a["effseg_t"][e],
+                              a["effseg_s"][e, 3])
             frames_t = np.empty((tgt.body.tris.shape[0], 9))
             geo.triangle_frames_into(tgt_verts, tgt.body.tris.astype(np.int32), frames_t)
             seg_vec = np.empty_like(a["seg_vec"])
@@ -128,7 +129,7 @@ def test_kernels_equal_numpy_reference(thinker, target: str) -> None:
                                      a["rloc"], a["vloc"], a["vlen"], a["coef"], a["tau"],
                                      a["lam"], True, settings.tau_floor, a["eff_r_t"][e],
                                      a["params"][eg.P_FLOOR_GAP_T + e], a["effseg_t"],
-                                     a["hseg"])
+                                     a["hseg"], a["effseg_s"][e, 3])
             assert np.allclose(np.array(got), want, atol=1e-9)
 
 
