@@ -56,12 +56,13 @@ def run(args: argparse.Namespace) -> int:
     token = find_token(args)
     fields: dict[str, str] = {"performer": args.performer}
     route, timeout = "calibrate", args.timeout
-    if args.body is not None:
-        if not args.body > 0:
-            raise UserError(f"--body: expected a positive number of seconds, got {args.body:g}")
-        fields["seconds"] = f"{args.body:g}"
-        route, timeout = "calibrate-body", args.timeout + args.body
-        print(f"recording performer {args.performer} for {args.body:g} s: touch and hold "
+    body_s = getattr(args, "body", None)          # callers may build the Namespace by hand
+    if body_s is not None:
+        if not body_s > 0:
+            raise UserError(f"--body: expected a positive number of seconds, got {body_s:g}")
+        fields["seconds"] = f"{body_s:g}"
+        route, timeout = "calibrate-body", args.timeout + body_s
+        print(f"recording performer {args.performer} for {body_s:g} s: touch and hold "
               "(docs/calibration.md)")
     query = urllib.parse.urlencode(fields)
     url = f"{args.url.rstrip('/')}/control/{route}?{query}"
@@ -79,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"{url}: HTTP {e.code}: {text}") from None
     except (urllib.error.URLError, OSError) as e:
         raise UserError(f"{url}: cannot reach the server ({getattr(e, 'reason', e)})") from None
-    if args.body is not None:
+    if body_s is not None:
         print(f"performer {body.get('performer')}: {body.get('holds')} in "
               f"{body.get('frames')} frames; residuals (mm) {body.get('residuals_mm')}")
         for note in body.get("notes", []):
