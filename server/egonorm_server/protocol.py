@@ -16,7 +16,8 @@ Server -> client:
   world}``, ``humanoid = {canonical name: joint index}``, ``body = {vertices: f32 V*3 (rest
   pose, world), vert_joint: i32 V, vert_local: f32 V*3 (in the joint's frame), tris: i32
   T*3, tri_region: i32 T, cap_j0, cap_j1: i32 K, cap_radius: f32 K, cap_region: i32 K,
-  regions: [str], hand_radius, foot_radius, floor, height}``.
+  regions: [str], hand_radius, foot_radius, hand_dir: f32 2x3 (each hand's direction in its
+  wrist joint's frame), hand_length: [2] metres, floor, height}``.
 - ``pose`` per frame and stream: ``{type: "pose", avatar: stream name, seq, t_capture,
   t_ingest, t_retarget, rot: f32 J*4 local, trans: f32 J*3 local (all joints; the root's is
   its world position), pos: f32 J*3 world, t_send}``. Times are seconds: ``t_capture`` on
@@ -76,6 +77,8 @@ def character_info(ch: Character) -> dict[str, Any]:
                  "cap_j1": i32(b.cap_j1), "cap_radius": f32(b.cap_radius),
                  "cap_region": i32(b.cap_region), "regions": list(REGION_NAMES),
                  "hand_radius": float(b.hand_radius), "foot_radius": float(b.foot_radius),
+                 "hand_dir": f32(b.eff_dir_local[:2]),
+                 "hand_length": [float(x) for x in b.eff_length[:2]],
                  "floor": float(b.floor_height), "height": float(b.height)},
         "unit_scale": float(ch.unit_scale),
     }

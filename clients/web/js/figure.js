@@ -154,7 +154,7 @@ export class Figure {
     if (this.model) this.model.setPose(pose.rot, this.P);
     skinVertices(this.info.body.vertJoint, this.info.body.vertLocal, this.G, this.P, this.verts);
     this.contacts = contactsFromServer(pose.contacts, this.info.body.regions)
-      ?? this.finder.find(this.P, this.verts);
+      ?? this.finder.find(this.P, this.verts, this.G);
     this.updateMesh();
     this.updateLimbs();
     this.updateSkeleton();

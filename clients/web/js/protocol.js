@@ -41,6 +41,8 @@ function stream(m, isPerformer) {
       capRegion: i32(body.cap_region),
       regions: body.regions ?? [],
       handRadius: body.hand_radius ?? 0.04,
+      handDir: f32(body.hand_dir ?? []),
+      handLength: body.hand_length ?? [0, 0],
       footRadius: body.foot_radius ?? 0.06,
       floor: body.floor ?? 0,
       height: body.height ?? 1.7,

@@ -30,9 +30,9 @@ const poses = input.poses.map((b64) => {
   const verts = skinVertices(info.body.vertJoint, info.body.vertLocal, G, pose.pos,
     new Float32Array(info.body.vertJoint.length * 3));
   const finder = finders.get(pose.avatar);
-  const distances = [0, 1].map((e) => Object.fromEntries(finder.distances(e, pose.pos, verts)));
+  const distances = [0, 1].map((e) => Object.fromEntries(finder.distances(e, pose.pos, verts, G)));
   return { avatar: pose.avatar, seq: pose.seq, tSend: pose.tSend, verts: Array.from(verts),
-    distances, contacts: finder.find(pose.pos, verts) };
+    distances, contacts: finder.find(pose.pos, verts, G) };
 });
 
 process.stdout.write(JSON.stringify({
