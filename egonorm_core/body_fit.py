@@ -27,7 +27,7 @@ rather than fitted; its residual is reported like the others.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -45,9 +45,10 @@ from .body import (
     build_body_model,
 )
 from .body_bounds import BoundSettings, arm_bounds, leg_axis_distances, leg_bounds, torso_span
-from .body_holds import Hold, PosedModel, TakePose
+from .body_holds import Hold, PosedModel, TakePose, take_pose
 from .character import Character
 from .geometry import triangle_neighbors
+from .skeleton import Motion
 
 #: The parameters the fit chooses (BodyParams keys), metres.
 FIT_KEYS: tuple[str, ...] = (
@@ -322,3 +323,16 @@ def fit_body(ch: Character, take: TakePose, holds: Sequence[Hold] = (),
     res = hold_gaps(ch, model, take, holds) if holds else np.zeros(0)
     return FitResult(BodyParams(**v), model, tuple(holds), res, typical, tuple(notes),
                      overlap, v)
+
+
+def fit_from_motion(ch: Character, motion: Motion, settings: FitSettings | None = None
+                    ) -> tuple[Character, FitResult]:
+    """``ch`` with its body model fitted from ``motion`` alone (no holds): the motion-only
+    fit of :func:`fit_body`, the default body of a performer whose clip is known (offline
+    retargeting, the evaluation, replayed takes).
+
+    Raises:
+        BodyFitError: the fit is absurd (the caller keeps the typical body).
+    """
+    result = fit_body(ch, take_pose(ch, motion), (), settings)
+    return replace(ch, body=result.model), result

@@ -56,6 +56,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="evaluate every combination of these settings (repeatable; no figures)")
     p.add_argument("--no-plots", action="store_true", help="no PNG figures")
     p.add_argument("--no-snapshots", action="store_true", help="no body snapshots")
+    p.add_argument("--performer-body", choices=("motion", "typical"), default="motion",
+                   help="each performer's body model: fitted from its clip (default) or "
+                        "typical proportions of its skeleton")
     p.add_argument("--quick", action="store_true",
                    help=f"smoke run: 3 clips, avatars {','.join(QUICK_TARGETS)}, "
                         f"<= {QUICK_FRAMES} frames each")
@@ -71,6 +74,8 @@ def _command(args: argparse.Namespace) -> str:
             words += ["--" + opt.replace("_", "-"), str(getattr(args, opt))]
     if args.stride != 1:
         words += ["--stride", str(args.stride)]
+    if args.performer_body != "motion":
+        words += ["--performer-body", args.performer_body]
     for opt in ("settings", "sweep"):
         for v in getattr(args, opt):
             words += ["--" + opt, v]
@@ -102,7 +107,8 @@ def options(args: argparse.Namespace) -> EvalOptions:
     return EvalOptions(clips=clips, targets=targets, methods=methods,
                        settings=parse_settings(args.settings), sweep=parse_sweep(args.sweep),
                        max_frames=max_frames, stride=args.stride, plots=not args.no_plots,
-                       snapshots=not args.no_snapshots, command=command, clip_note=note)
+                       snapshots=not args.no_snapshots, command=command, clip_note=note,
+                       performer_body=args.performer_body)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -27,6 +27,7 @@ from egonorm_cli.progress import Progress
 from egonorm_server.characters import load_character, performer_from_clip
 from egonorm_server.errors import UserError
 
+from egonorm_core.body_fit import BodyFitError, fit_from_motion
 from egonorm_core.bvh import clip_to_motion, read_bvh
 from egonorm_core.character import Character, proportions_of
 from egonorm_core.fk import forward
@@ -79,6 +80,8 @@ class EvalOptions:
         max_frames: subsample each clip to at most this many frames (None: all).
         stride: minimum frame stride. plots, snapshots: write figures (not in a sweep).
         command: the command line (stated in the report); clip_note: where the clips came from.
+        performer_body: "motion" (default: each performer's body fitted from its clip, no
+            holds; docs/calibration.md) or "typical" (the body from the skeleton alone).
     """
 
     clips: list[ClipSpec]
@@ -93,6 +96,7 @@ class EvalOptions:
     snapshots: bool = True
     command: str = ""
     clip_note: str = ""
+    performer_body: str = "motion"
 
 
 @dataclass
@@ -181,6 +185,13 @@ def _load_clip(spec: ClipSpec, opts: EvalOptions) -> tuple[ClipRun, ClipData, Ch
     clip = read_bvh(spec.path)
     motion, _scale, reason = clip_to_motion(clip, "auto")
     perf = performer_from_clip(clip, "auto", spec.calibration, name=spec.name)
+    if opts.performer_body == "motion":
+        # the performer's body fitted from the whole clip (docs/calibration.md), as
+        # `egonorm retarget` does by default; an absurd fit keeps the typical body
+        try:
+            perf, _ = fit_from_motion(perf, motion)
+        except BodyFitError:
+            pass
     n = motion.num_frames
     stride = max(opts.stride, math.ceil(n / opts.max_frames) if opts.max_frames else 1)
     sub = Motion(motion.skeleton, np.ascontiguousarray(motion.rotations[::stride]),
