@@ -1,33 +1,27 @@
-"""Per performer->avatar pair tables for the IK-based methods, and their per-frame kernel.
+"""The per-frame kernel of the IK-based methods (``egonorm``, ``rd``, ``mkm``) for one pair.
 
-Set-up (Python, once): the canonical joints both characters map (paths use only those), the
-component list of each effector (every head/torso triangle, every limb capsule off the
-effector's own chain, the floor for feet), the kinematic path of each component from its
-attachment joint to the effector through the canonical tree, and the encode buffers.
-
-Per frame (:func:`solve_frame`, jitted): encode the performer, then on the avatar, feet
-first and then hands (right, left, right: the extra sweep settles arm-arm contacts),
-decode the target, push it out of the body, and solve the limb with analytic IK, rotating
-the elbow's swivel out of the torso where needed.
+Per frame (:func:`ego_step`, jitted, on the records of :mod:`egonorm_core.records` that
+:mod:`egonorm_core.pair_tables` sets up): performer FK and the avatar's copy pose, then
+:func:`solve_frame`: encode the performer, then on the avatar, feet first and then hands
+(right, left, right: the extra sweep settles arm-arm contacts), decode the target, blend it
+into the copy pose far from the body, move it out of what the avatar's body intrudes on
+beyond the performer's own gap (relative relaxation), clamp it to the reach, and solve the
+limb with analytic IK, rotating the elbow's swivel out of the torso where needed.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from . import quat
 from ._jit import njit
-from .body import REGION_NAMES, BodyModel, place_vertices_into
-from .character import Character
+from .body import place_vertices_into
 from .copy_pose import copy_pose_into
 from .egocentric import (
     COMP_CAP,
     COMP_FLOOR,
-    COMP_TRI,
     P_FAR_END,
     P_FAR_START,
     P_FLAG,
@@ -39,7 +33,7 @@ from .egocentric import (
     encode_into,
     segments_into,
 )
-from .filters import new_state, one_euro_into
+from .filters import one_euro_into
 from .fk import fk_into
 from .geometry import (
     bounds_into,
@@ -47,62 +41,14 @@ from .geometry import (
     mesh_signed_distance,
     triangle_frame,
     triangle_frames_into,
-    triangle_neighbors,
     triangle_spheres_into,
     vertex_normals_into,
 )
-from .ik import apply_limb, limb_plane, solve_middle, subtree_ends
-from .methods import FLAG_MKM, FLAG_RD, MethodSettings
-
-EFFECTORS = ("leftHand", "rightHand", "leftFoot", "rightFoot")
-LIMBS = (("leftUpperArm", "leftLowerArm", "leftHand"),
-         ("rightUpperArm", "rightLowerArm", "rightHand"),
-         ("leftUpperLeg", "leftLowerLeg", "leftFoot"),
-         ("rightUpperLeg", "rightLowerLeg", "rightFoot"))
-OWN_CHAIN = (("leftUpperArm", "leftLowerArm"), ("rightUpperArm", "rightLowerArm"),
-             ("leftUpperLeg", "leftLowerLeg"), ("rightUpperLeg", "rightLowerLeg"))
-
-#: VRM humanoid parent of each canonical joint
-CANONICAL_PARENT: dict[str, str | None] = {
-    "hips": None, "spine": "hips", "chest": "spine", "upperChest": "chest",
-    "neck": "upperChest", "head": "neck",
-    "leftShoulder": "upperChest", "leftUpperArm": "leftShoulder",
-    "leftLowerArm": "leftUpperArm", "leftHand": "leftLowerArm",
-    "rightShoulder": "upperChest", "rightUpperArm": "rightShoulder",
-    "rightLowerArm": "rightUpperArm", "rightHand": "rightLowerArm",
-    "leftUpperLeg": "hips", "leftLowerLeg": "leftUpperLeg", "leftFoot": "leftLowerLeg",
-    "leftToes": "leftFoot",
-    "rightUpperLeg": "hips", "rightLowerLeg": "rightUpperLeg", "rightFoot": "rightLowerLeg",
-    "rightToes": "rightFoot",
-}
-
-
-def _ancestors(name: str, common: set[str]) -> list[str]:
-    """``name`` and its canonical ancestors that are in ``common``, nearest first."""
-    out = []
-    cur: str | None = name
-    while cur is not None:
-        if cur in common:
-            out.append(cur)
-        cur = CANONICAL_PARENT[cur]
-    return out
-
-
-def _lift(name: str, common: set[str]) -> str:
-    """The nearest canonical joint at or above ``name`` that both characters map."""
-    return _ancestors(name, common)[0]
-
+from .ik import apply_limb, limb_plane, solve_middle
+from .methods import FLAG_MKM, FLAG_RD
 
 #: a target closer than this to its allowed gap is left where it is [m]
 _PUSH_TOL = 1e-9
-
-
-def canonical_path(start: str, end: str, common: set[str]) -> list[str]:
-    """Canonical joints from ``start`` up to the common ancestor, then down to ``end``."""
-    up = _ancestors(start, common)
-    down = _ancestors(end, common)
-    lca = next(a for a in up if a in down)
-    return up[: up.index(lca) + 1] + down[: down.index(lca)][::-1]
 
 
 @njit
@@ -235,52 +181,36 @@ def _clearance(verts: NDArray[np.float64], tris: NDArray[np.int32], bounds: NDAr
 
 
 @njit
-def solve_frame(src_G: NDArray[np.float64], src_P: NDArray[np.float64],
-                src_vj: NDArray[np.int32], src_vl: NDArray[np.float64],
-                src_verts: NDArray[np.float64], src_capj: NDArray[np.int32],
-                src_floor: float, src_ident: NDArray[np.float64],
-                parents: NDArray[np.int32], rot: NDArray[np.float64],
-                trans: NDArray[np.float64], G: NDArray[np.float64], P: NDArray[np.float64],
-                tgt_vj: NDArray[np.int32], tgt_vl: NDArray[np.float64],
-                tgt_verts: NDArray[np.float64], tris: NDArray[np.int32],
-                tgt_capj: NDArray[np.int32], cap_r_s: NDArray[np.float64],
-                cap_r_t: NDArray[np.float64], tgt_floor: float, fcorr: NDArray[np.float64],
-                limbs_s: NDArray[np.int32], limbs_t: NDArray[np.int32],
-                eff_r_s: NDArray[np.float64], eff_r_t: NDArray[np.float64],
-                limb_ratio: NDArray[np.float64],
-                ncomp: NDArray[np.int32], ctype: NDArray[np.int32], cidx: NDArray[np.int32],
-                plen: NDArray[np.int32], pseg: NDArray[np.int32], seg_s: NDArray[np.int32],
-                seg_t: NDArray[np.int32], seg_vec: NDArray[np.float64],
-                seg_len_s: NDArray[np.float64], seg_len_t: NDArray[np.float64],
-                seg_inv: NDArray[np.float64],
-                frames_s: NDArray[np.float64], frames_t: NDArray[np.float64],
-                bounds_s: NDArray[np.float64], bounds_t: NDArray[np.float64],
-                spheres_s: NDArray[np.float64], spheres_t: NDArray[np.float64],
-                order: NDArray[np.int32], other_arm: NDArray[np.int32],
-                arm_cap: NDArray[np.int32], egap: NDArray[np.float64],
-                sgap: NDArray[np.float64], mgap: NDArray[np.float64],
-                copyp: NDArray[np.float64], effseg_s: NDArray[np.float64],
-                effseg_t: NDArray[np.float64], hseg: NDArray[np.float64],
-                fstate: NDArray[np.float64],
-                fparams: NDArray[np.float64], fbuf: NDArray[np.float64],
-                vnorm_s: NDArray[np.float64],
-                vnorm_t: NDArray[np.float64], nbr: NDArray[np.int32],
-                sub_end: NDArray[np.int32],
-                params: NDArray[np.float64],
-                ref: NDArray[np.float64], rloc: NDArray[np.float64],
-                vloc: NDArray[np.float64], vlen: NDArray[np.float64],
-                coef: NDArray[np.float64], tau: NDArray[np.float64], lam: NDArray[np.float64],
-                targets: NDArray[np.float64], do_encode: bool) -> None:
+def solve_frame(perf: Any, enc: Any, av: Any, pr: Any, do_encode: bool) -> None:
     """One frame of an IK-based method on the avatar's copy pose (modified in place).
 
-    ``limbs_*`` are (4, 3) joint indices (root, middle, end) per effector; ``cap*j`` (K, 2)
-    capsule axis joints; ``order`` the effector solve order (the fifth entry, the extra
-    right-hand sweep, runs only when that hand's importance on the left arm's capsules
-    ``other_arm`` reaches 1 %); ``targets`` (4, 3) receives the
-    decoded (relaxed) target of each effector [m]; ``do_encode`` False reuses the encoding
-    already in the buffers (shared by avatars of one performer). Other arguments as in
-    :func:`egonorm_core.egocentric.encode_into`.
+    ``perf``, ``enc``, ``av``, ``pr`` are the performer, encoding, avatar and pair records
+    (:mod:`egonorm_core.records`): the performer's posed ``G``/``P`` must be current and the
+    avatar's ``rot``/``trans``/``G``/``P`` hold its copy pose. ``limbs`` are (4, 3) joint
+    indices (root, middle, end) per effector; ``capj`` (K, 2) capsule axis joints; ``order``
+    the effector solve order (the fifth entry, the extra right-hand sweep, runs only when
+    that hand's importance on the left arm's capsules ``other_arm`` reaches 1 %); the
+    avatar's ``targets`` (4, 3) receive the decoded (relaxed) target of each effector [m];
+    ``do_encode`` False reuses the encoding already in ``enc`` (shared by avatars of one
+    performer). The arrays are described in :func:`egonorm_core.egocentric.encode_into`.
     """
+    src_G, src_P, src_vj, src_vl = perf.G, perf.P, perf.vj, perf.vl
+    src_capj, src_floor, src_ident, cap_r_s = perf.capj, perf.floor, perf.ident, perf.cap_r
+    eff_r_s, effseg_s, limbs_s = perf.eff_r, perf.effseg, perf.limbs
+    src_verts, frames_s, bounds_s, spheres_s = enc.verts, enc.frames, enc.bounds, enc.spheres
+    vnorm_s, seg_len_s = enc.vnorm, enc.seg_len
+    ref, rloc, vloc, vlen, coef = enc.ref, enc.rloc, enc.vloc, enc.vlen, enc.coef
+    tau, lam, egap, sgap, mgap, hseg = enc.tau, enc.lam, enc.egap, enc.sgap, enc.mgap, enc.hseg
+    parents, rot, trans, G, P = av.parents, av.rot, av.trans, av.G, av.P
+    tgt_vj, tgt_vl, tgt_capj, cap_r_t = av.vj, av.vl, av.capj, av.cap_r
+    eff_r_t, effseg_t, limbs_t, tgt_floor = av.eff_r, av.effseg, av.limbs, av.floor
+    fcorr, sub_end, tgt_verts, frames_t = av.fcorr, av.sub_end, av.verts, av.frames
+    bounds_t, spheres_t, vnorm_t, seg_len_t = av.bounds, av.spheres, av.vnorm, av.seg_len
+    copyp, targets, fstate, fbuf = av.copyp, av.targets, av.fstate, av.fbuf
+    ncomp, ctype, cidx, plen, pseg = pr.ncomp, pr.ctype, pr.cidx, pr.plen, pr.pseg
+    seg_s, seg_t, seg_vec, seg_inv = pr.seg_s, pr.seg_t, pr.seg_vec, pr.seg_inv
+    tris, nbr, order, other_arm, arm_cap = pr.tris, pr.nbr, pr.order, pr.other_arm, pr.arm_cap
+    limb_ratio, params, fparams = pr.limb_ratio, pr.params, pr.fparams
     flag = int(params[P_FLAG])
     relax = params[5] > 0.5
     swivel_relax = params[6] > 0.5
@@ -435,252 +365,17 @@ def solve_frame(src_G: NDArray[np.float64], src_P: NDArray[np.float64],
         apply_limb(parents, rot, trans, G, P, ju, jl, je, mx, my, mz, wx, wy, wz, sub_end)
 
 
-#: buffers the encoder writes and the decoder reads (shared by avatars of one performer)
-ENCODING_BUFFERS = ("ref", "rloc", "vloc", "vlen", "coef", "tau", "lam", "egap", "sgap", "mgap",
-                    "hseg",
-                    "src_verts",
-                    "frames_s", "bounds_s", "spheres_s", "vnorm_s")
-
-
 @njit
-def ego_step(src_rot: Any, src_trans: Any, src_parents: Any, tgt_mode: Any, tgt_src_index: Any,
-             tgt_C: Any, rest_rot: Any, rest_trans: Any, src_hips: Any, tgt_hips: Any,
-             root_params: Any, trans_src: Any, src_G: Any, src_P: Any, parents: Any, rot: Any,
-             trans: Any, G: Any, P: Any, src_vj: Any, src_vl: Any, src_verts: Any, src_capj: Any,
-             src_floor: Any, src_ident: Any, tgt_vj: Any, tgt_vl: Any, tgt_verts: Any, tris: Any,
-             tgt_capj: Any, cap_r_s: Any, cap_r_t: Any, tgt_floor: Any, fcorr: Any, limbs_s: Any,
-             limbs_t: Any, eff_r_s: Any, eff_r_t: Any, limb_ratio: Any, ncomp: Any, ctype: Any,
-             cidx: Any, plen: Any, pseg: Any, seg_s: Any, seg_t: Any, seg_vec: Any,
-             seg_len_s: Any, seg_len_t: Any, seg_inv: Any, frames_s: Any, frames_t: Any,
-             bounds_s: Any, bounds_t: Any, spheres_s: Any, spheres_t: Any, order: Any,
-             other_arm: Any, arm_cap: Any, egap: Any, sgap: Any, mgap: Any, copyp: Any,
-             effseg_s: Any, effseg_t: Any, hseg: Any,
-             fstate: Any, fparams: Any, fbuf: Any,
-             vnorm_s: Any, vnorm_t: Any, nbr: Any, sub_end: Any, params: Any, ref: Any, rloc: Any,
-             vloc: Any, vlen: Any, coef: Any, tau: Any, lam: Any, targets: Any,
-             do_encode: Any) -> None:
+def ego_step(src_rot: Any, src_trans: Any, perf: Any, enc: Any, av: Any, pr: Any,
+             do_encode: bool) -> None:
     """The whole per-frame step of an IK-based method, one jitted entry point: performer FK,
     the rest-aligned copy pose (:func:`egonorm_core.copy_pose.copy_pose_into`) and
-    :func:`solve_frame`, on the Retargeter's buffers. Arguments as in those functions."""
-    fk_into(src_parents, src_rot, src_trans, src_G, src_P)
-    copy_pose_into(src_G, src_P, src_rot, parents, tgt_mode, tgt_src_index, tgt_C, rest_rot,
-                   rest_trans, src_hips, tgt_hips, root_params, src_trans, trans_src, rot,
-                   trans, G, P)
-    solve_frame(src_G, src_P, src_vj, src_vl, src_verts, src_capj, src_floor, src_ident, parents,
-                rot, trans, G, P, tgt_vj, tgt_vl, tgt_verts, tris, tgt_capj, cap_r_s, cap_r_t,
-                tgt_floor, fcorr, limbs_s, limbs_t, eff_r_s, eff_r_t, limb_ratio, ncomp, ctype,
-                cidx, plen, pseg, seg_s, seg_t, seg_vec, seg_len_s, seg_len_t, seg_inv, frames_s,
-                frames_t, bounds_s, bounds_t, spheres_s, spheres_t, order, other_arm, arm_cap,
-                egap, sgap, mgap, copyp, effseg_s, effseg_t, hseg, fstate, fparams, fbuf,
-                vnorm_s, vnorm_t, nbr, sub_end, params, ref, rloc, vloc, vlen, coef, tau, lam,
-                targets, do_encode)
+    :func:`solve_frame`, on the records' buffers. ``src_rot`` (Js, 4) and ``src_trans``
+    (Js, 3) [m] are the performer's local frame."""
+    fk_into(perf.parents, src_rot, src_trans, perf.G, perf.P)
+    copy_pose_into(perf.G, perf.P, src_rot, av.parents, av.mode, av.src_index, av.C,
+                   av.rest_rot, av.rest_trans, av.src_hips, av.tgt_hips, av.root_params,
+                   src_trans, av.trans_src, av.rot, av.trans, av.G, av.P)
+    solve_frame(perf, enc, av, pr, do_encode)
 
 
-@dataclass(eq=False)
-class PairTables:
-    """Everything :func:`solve_frame` needs besides the poses (arrays, set up once)."""
-
-    def set_frame_time(self, dt: float) -> None:
-        """Seconds between frames, for the optional output filter."""
-        if dt > 0:
-            self.arrays["fparams"][1] = dt
-
-    def reset_filter(self) -> None:
-        """Forget the filter's history (e.g. at a clip's start or a calibration)."""
-        self.arrays["fstate"][:] = new_state(12)
-
-    arrays: dict[str, NDArray]  # type: ignore[type-arg]
-    src_floor: float
-    tgt_floor: float
-    common: tuple[str, ...]
-    encode: bool = True
-
-    def share_encoding(self, leader: PairTables) -> None:
-        """Read the performer's encoding from ``leader``'s buffers instead of encoding again.
-
-        Both pairs must encode identically (same performer frame, settings and common
-        canonical joints); ``leader`` must be solved first each frame.
-        """
-        for name in ENCODING_BUFFERS:
-            if self.arrays[name].shape != leader.arrays[name].shape:
-                raise ValueError(f"cannot share encoding: {name} shapes differ")
-        for name in ("ncomp", "ctype", "cidx", "plen", "pseg", "seg_s"):
-            if not np.array_equal(self.arrays[name], leader.arrays[name]):
-                raise ValueError(f"cannot share encoding: component tables ({name}) differ")
-        for name in ENCODING_BUFFERS:
-            self.arrays[name] = leader.arrays[name]
-        self.encode = False
-
-    def step(self, copy_args: tuple[Any, ...], src_G: NDArray[np.float64],
-             src_P: NDArray[np.float64], parents: NDArray[np.int32],
-             rot: NDArray[np.float64], trans: NDArray[np.float64], G: NDArray[np.float64],
-             P: NDArray[np.float64]) -> None:
-        """Run :func:`ego_step`: ``copy_args`` are the performer frame and the copy-pose
-        tables (see ``Retargeter``); the other arrays are the Retargeter's buffers."""
-        a = self.arrays
-        ego_step(*copy_args, src_G, src_P, parents, rot, trans, G, P,  # type: ignore[call-arg]
-                 a["src_vj"], a["src_vl"], a["src_verts"], a["src_capj"], self.src_floor,
-                 a["src_ident"], a["tgt_vj"], a["tgt_vl"], a["tgt_verts"],
-                 a["tris"], a["tgt_capj"], a["cap_r_s"], a["cap_r_t"],
-                 self.tgt_floor, a["fcorr"], a["limbs_s"], a["limbs_t"],
-                 a["eff_r_s"], a["eff_r_t"], a["limb_ratio"], a["ncomp"],
-                 a["ctype"], a["cidx"], a["plen"], a["pseg"], a["seg_s"],
-                 a["seg_t"], a["seg_vec"], a["seg_len_s"], a["seg_len_t"],
-                 a["seg_inv"], a["frames_s"], a["frames_t"], a["bounds_s"],
-                 a["bounds_t"], a["spheres_s"], a["spheres_t"], a["order"],
-                 a["other_arm"], a["arm_cap"], a["egap"], a["sgap"], a["mgap"], a["copyp"],
-                 a["effseg_s"], a["effseg_t"], a["hseg"],
-                 a["fstate"], a["fparams"],
-                 a["fbuf"], a["vnorm_s"], a["vnorm_t"], a["nbr"], a["sub_end"],
-                 a["params"], a["ref"], a["rloc"], a["vloc"], a["vlen"], a["coef"],
-                 a["tau"], a["lam"], a["targets"], self.encode)
-
-
-def _segments(body: BodyModel, settings: MethodSettings) -> NDArray[np.float64]:
-    """(4, 4) effector segments: direction in the joint frame, length [m] (0 when off)."""
-    length = body.eff_length if settings.effector_segments else np.zeros(4)
-    return np.ascontiguousarray(np.hstack([body.eff_dir_local, length[:, None]]))
-
-
-def _standing_gaps(ch: Character, limbs: NDArray[np.int32]) -> NDArray[np.float64]:
-    """(4,) gap [m] of each foot's surface to the floor in the calibration pose (hands 0)."""
-    _, pos = ch.rest_world()
-    out = np.zeros(4)
-    for e in (2, 3):
-        out[e] = max(float(pos[limbs[e, 2], 1]) - ch.body.floor_height - ch.body.foot_radius,
-                     0.0)
-    return out
-
-
-def _inverse_map(ch: Character) -> dict[int, str]:
-    return {int(j): n for n, j in ch.humanoid.joints.items()}
-
-
-def build_pair_tables(source: Character, target: Character, settings: MethodSettings,
-                      method: str, C: NDArray[np.float64] | None = None) -> PairTables:
-    """Set up the tables of one pair (see module docstring).
-
-    ``C`` is the Retargeter's per-joint rest-alignment rotation of the avatar (Jt, 4); the
-    avatar frame of a capsule joint is ``Gt * C^-1`` so that it coincides with the
-    performer's at the copy pose.
-    """
-    bs, bt = source.body, target.body
-    if bs.tris.shape != bt.tris.shape or not np.array_equal(bs.tris, bt.tris):
-        raise ValueError(f"body meshes of {source.name!r} and {target.name!r} differ in "
-                         "topology; both must be built by egonorm_core.body")
-    if not np.array_equal(bs.cap_region, bt.cap_region):
-        raise ValueError("capsule lists of the two body models differ")
-    hs, ht = source.humanoid, target.humanoid
-    common = {n for n in CANONICAL_PARENT if hs.get(n, -1) >= 0 and ht.get(n, -1) >= 0}
-    inv_s, inv_t = _inverse_map(source), _inverse_map(target)
-    region_index = {n: i for i, n in enumerate(REGION_NAMES)}
-    n_tri = bs.tris.shape[0]
-    n_cap = bs.cap_j0.shape[0]
-    kmax = n_tri + n_cap + 1
-    comps: list[list[tuple[int, int, list[str]]]] = []
-    for e, eff in enumerate(EFFECTORS):
-        own = {region_index[r] for r in OWN_CHAIN[e]}
-        lst: list[tuple[int, int, list[str]]] = []
-        for t in range(n_tri):
-            j0 = _lift(inv_s[int(bs.tri_joint[t])], common)
-            j0t = _lift(inv_t[int(bt.tri_joint[t])], common)
-            if j0 != j0t:
-                raise ValueError(f"triangle {t} is attached to {j0} on {source.name!r} and "
-                                 f"{j0t} on {target.name!r}")
-            lst.append((COMP_TRI, t, canonical_path(j0, eff, common)))
-        for c in range(n_cap):
-            if int(bs.cap_region[c]) in own:
-                continue
-            j0 = _lift(inv_s[int(bs.cap_j0[c])], common)
-            lst.append((COMP_CAP, c, canonical_path(j0, eff, common)))
-        if e >= 2:
-            lst.append((COMP_FLOOR, 0, canonical_path("hips", eff, common)))
-        comps.append(lst)
-    lmax = max(len(p) for lst in comps for (_, _, p) in lst)
-    seg_ids: dict[tuple[str, str], int] = {}
-    for lst in comps:
-        for _, _, path in lst:
-            for a, b in zip(path[:-1], path[1:], strict=True):
-                seg_ids.setdefault((a, b), len(seg_ids))
-    pseg = np.zeros((4, kmax, max(lmax - 1, 1)), dtype=np.int32)
-    ncomp = np.array([len(lst) for lst in comps], dtype=np.int32)
-    ctype = np.zeros((4, kmax), dtype=np.int32)
-    cidx = np.zeros((4, kmax), dtype=np.int32)
-    plen = np.zeros((4, kmax), dtype=np.int32)
-    for e, lst in enumerate(comps):
-        for k, (typ, idx, path) in enumerate(lst):
-            ctype[e, k] = typ
-            cidx[e, k] = idx
-            plen[e, k] = len(path)
-            for i, (a, b) in enumerate(zip(path[:-1], path[1:], strict=True)):
-                pseg[e, k, i] = seg_ids[(a, b)]
-    limbs_s = np.array([[hs.index(n) for n in limb] for limb in LIMBS], dtype=np.int32)
-    limbs_t = np.array([[ht.index(n) for n in limb] for limb in LIMBS], dtype=np.int32)
-
-    def limb_len(ch: Character, limbs: NDArray[np.int32], e: int) -> float:
-        g = np.empty((ch.skeleton.num_joints, 4))
-        pos = np.empty((ch.skeleton.num_joints, 3))
-        fk_into(ch.skeleton.parents, np.ascontiguousarray(ch.rest_rotations),
-                np.ascontiguousarray(ch.rest_translations), g, pos)
-        a, b, c = limbs[e]
-        return float(np.linalg.norm(pos[b] - pos[a]) + np.linalg.norm(pos[c] - pos[b]))
-
-    limb_ratio = np.array([limb_len(target, limbs_t, e) / limb_len(source, limbs_s, e)
-                           for e in range(4)])
-    jt = target.skeleton.num_joints
-    fcorr = quat.identity(jt) if C is None else quat.conj(C)
-    order = [2, 3, 1, 0, 1] if settings.sweep else [2, 3, 1, 0]
-    arrays: dict[str, NDArray] = {  # type: ignore[type-arg]
-        "src_vj": bs.vert_joint.astype(np.int32), "src_vl": np.ascontiguousarray(bs.vert_local),
-        "src_verts": np.zeros((bs.vert_joint.shape[0], 3)),
-        "src_capj": np.ascontiguousarray(np.stack([bs.cap_j0, bs.cap_j1], 1), dtype=np.int32),
-        "src_ident": quat.identity(source.skeleton.num_joints),
-        "tgt_vj": bt.vert_joint.astype(np.int32), "tgt_vl": np.ascontiguousarray(bt.vert_local),
-        "tgt_verts": np.zeros((bt.vert_joint.shape[0], 3)),
-        "tris": np.ascontiguousarray(bs.tris, dtype=np.int32),
-        "tgt_capj": np.ascontiguousarray(np.stack([bt.cap_j0, bt.cap_j1], 1), dtype=np.int32),
-        "cap_r_s": np.ascontiguousarray(bs.cap_radius, dtype=np.float64),
-        "cap_r_t": np.ascontiguousarray(bt.cap_radius, dtype=np.float64),
-        "fcorr": np.ascontiguousarray(fcorr),
-        "limbs_s": limbs_s, "limbs_t": limbs_t,
-        "eff_r_s": np.array([bs.hand_radius] * 2 + [bs.foot_radius] * 2),
-        "eff_r_t": np.array([bt.hand_radius] * 2 + [bt.foot_radius] * 2),
-        "limb_ratio": limb_ratio, "ncomp": ncomp, "ctype": ctype, "cidx": cidx, "plen": plen,
-        "pseg": pseg,
-        "seg_s": np.array([[hs.index(a), hs.index(b)] for a, b in seg_ids], dtype=np.int32),
-        "seg_t": np.array([[ht.index(a), ht.index(b)] for a, b in seg_ids], dtype=np.int32),
-        "seg_vec": np.zeros((len(seg_ids), 3)), "seg_len_s": np.zeros(len(seg_ids)),
-        "seg_len_t": np.zeros(len(seg_ids)), "seg_inv": np.zeros(len(seg_ids)),
-        "frames_s": np.zeros((n_tri, 9)), "frames_t": np.zeros((n_tri, 9)),
-        "bounds_s": np.zeros(6), "bounds_t": np.zeros(6),
-        "spheres_s": np.zeros((n_tri, 4)), "spheres_t": np.zeros((n_tri, 4)),
-        "order": np.array(order, dtype=np.int32),
-        "arm_cap": np.array([list(bs.cap_region).index(region_index[n]) for n in
-                             ("leftLowerArm", "rightLowerArm", "leftLowerLeg",
-                              "rightLowerLeg")], dtype=np.int32),
-        "egap": np.zeros(4), "sgap": np.zeros((4, kmax)), "mgap": np.zeros(4),
-        "copyp": np.zeros((4, 3)), "hseg": np.zeros((4, kmax, 2)),
-        "effseg_s": _segments(bs, settings), "effseg_t": _segments(bt, settings),
-        "fstate": new_state(12), "fbuf": np.zeros(3),
-        "vnorm_s": np.zeros((bs.vert_joint.shape[0], 3)),
-        "vnorm_t": np.zeros((bt.vert_joint.shape[0], 3)),
-        "nbr": triangle_neighbors(bs.tris),
-        "sub_end": subtree_ends(target.skeleton.parents),
-        # One Euro on the targets: min_cutoff [Hz] (0 = off), dt [s], beta, d_cutoff [Hz]
-        "fparams": np.array([settings.filter_min_cutoff, 1.0 / 60.0, settings.filter_beta,
-                             settings.filter_d_cutoff]),
-        # capsules of the left arm (the right hand's "other arm", for the sweep)
-        "other_arm": np.array([int(r) in (region_index["leftUpperArm"],
-                                          region_index["leftLowerArm"])
-                               for r in bs.cap_region], dtype=np.int32),
-        "params": np.concatenate([settings.as_array(method),
-                                  [bt.height / bs.height, 1.0 / bs.height],
-                                  _standing_gaps(source, limbs_s),
-                                  _standing_gaps(target, limbs_t)]),
-        "ref": np.zeros((4, kmax, 3)), "rloc": np.zeros((4, kmax, 3)),
-        "vloc": np.zeros((4, kmax, 3)), "vlen": np.zeros((4, kmax)),
-        "coef": np.zeros((4, kmax, max(lmax - 1, 1))),
-        "tau": np.zeros((4, kmax)), "lam": np.zeros((4, kmax)), "targets": np.zeros((4, 3)),
-    }
-    return PairTables(arrays, float(bs.floor_height), float(bt.floor_height),
-                      tuple(sorted(common)))

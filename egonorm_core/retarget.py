@@ -1,7 +1,8 @@
 """A ``Retargeter`` per performer -> avatar pair: set-up once, then ``step(frame) -> pose``.
 
 Set-up (allocating, Python) computes the rest alignment, the root scaling and, for the
-egocentric methods, the component tables and kinematic paths (:mod:`egonorm_core.pair`).
+egocentric methods, the component tables and kinematic paths
+(:mod:`egonorm_core.pair_tables`; the kernel is :mod:`egonorm_core.pair`).
 ``step`` only runs jitted kernels on buffers the ``Retargeter`` owns: it allocates nothing
 and loops over no joint in Python. The returned :class:`Pose` holds views of those buffers,
 valid until the next ``step`` (copy them to keep them).
@@ -21,7 +22,7 @@ from .copy_pose import MODE_MAPPED, MODE_NAMED, copy_pose_into
 from .fk import fk_into, forward
 from .humanoid import CANONICAL
 from .methods import METHODS, MethodSettings
-from .pair import PairTables, build_pair_tables
+from .pair_tables import PairTables, build_pair_tables
 from .skeleton import Motion, SkeletonError
 
 #: canonical joint -> the canonical joints whose direction defines its bone, nearest first
@@ -156,7 +157,13 @@ class Retargeter:
             self._step = self._step_copy
         else:
             self.tables = build_pair_tables(source, target, self.settings, method, self._C)
-            self._step = self._step_ego
+            self.tables.bind(
+                self._src_hips, self._tgt_hips, src_parents=source.skeleton.parents,
+                src_G=self._src_G, src_P=self._src_P, parents=target.skeleton.parents,
+                rot=self._rot, trans=self._trans, G=self._G, P=self._P, mode=self._mode,
+                src_index=self._src_index, C=self._C, rest_rot=self._rest_rot,
+                rest_trans=self._rest_trans, root_params=self._root, trans_src=self._trans_src)
+            self._step = self.tables.step
 
     # ------------------------------------------------------------------ per frame
     def _step_copy(self, rotations: NDArray[np.float64],
@@ -167,16 +174,6 @@ class Retargeter:
                        self._mode, self._src_index, self._C, self._rest_rot, self._rest_trans,
                        self._src_hips, self._tgt_hips, self._root, translations,
                        self._trans_src, self._rot, self._trans, self._G, self._P)
-
-    def _step_ego(self, rotations: NDArray[np.float64],
-                  translations: NDArray[np.float64]) -> None:
-        assert self.tables is not None
-        # one jitted call: performer FK, copy pose and the egocentric solve
-        self.tables.step((rotations, translations, self.source.skeleton.parents, self._mode,
-                          self._src_index, self._C, self._rest_rot, self._rest_trans,
-                          self._src_hips, self._tgt_hips, self._root, self._trans_src),
-                         self._src_G, self._src_P, self.target.skeleton.parents,
-                         self._rot, self._trans, self._G, self._P)
 
     def step(self, rotations: NDArray[np.float64], translations: NDArray[np.float64]) -> Pose:
         """Retarget one performer frame.
