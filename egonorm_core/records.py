@@ -82,6 +82,9 @@ PAIR_FIELDS: tuple[tuple[str, Any], ...] = (
     ("nbr", _I2), ("order", _I1), ("other_arm", _I1), ("arm_cap", _I1),
     ("limb_ratio", _F1), ("params", _F1), ("fparams", _F1))
 
+#: ``structref.new`` (an intrinsic: typed for mypy as needing its typing context)
+_new: Any = structref.new
+
 PERFORMER = RecordType(list(PERFORMER_FIELDS))
 ENCODING = RecordType(list(ENCODING_FIELDS))
 AVATAR = RecordType(list(AVATAR_FIELDS))
@@ -91,7 +94,7 @@ PAIR = RecordType(list(PAIR_FIELDS))
 @njit
 def _new_performer(parents: Any, G: Any, P: Any, vj: Any, vl: Any, capj: Any, ident: Any,
                    cap_r: Any, eff_r: Any, effseg: Any, limbs: Any, floor: Any) -> Any:
-    r = structref.new(PERFORMER)
+    r: Any = _new(PERFORMER)
     r.parents = parents
     r.G = G
     r.P = P
@@ -111,7 +114,7 @@ def _new_performer(parents: Any, G: Any, P: Any, vj: Any, vl: Any, capj: Any, id
 def _new_encoding(verts: Any, frames: Any, bounds: Any, spheres: Any, vnorm: Any,
                   seg_len: Any, ref: Any, rloc: Any, vloc: Any, vlen: Any, coef: Any, tau: Any,
                   lam: Any, egap: Any, sgap: Any, mgap: Any, hseg: Any) -> Any:
-    r = structref.new(ENCODING)
+    r: Any = _new(ENCODING)
     r.verts = verts
     r.frames = frames
     r.bounds = bounds
@@ -139,7 +142,7 @@ def _new_avatar(parents: Any, rot: Any, trans: Any, G: Any, P: Any, mode: Any, s
                 eff_r: Any, effseg: Any, limbs: Any, floor: Any, fcorr: Any, sub_end: Any,
                 verts: Any, frames: Any, bounds: Any, spheres: Any, vnorm: Any, seg_len: Any,
                 copyp: Any, targets: Any, fstate: Any, fbuf: Any) -> Any:
-    r = structref.new(AVATAR)
+    r: Any = _new(AVATAR)
     r.parents = parents
     r.rot = rot
     r.trans = trans
@@ -181,7 +184,7 @@ def _new_avatar(parents: Any, rot: Any, trans: Any, G: Any, P: Any, mode: Any, s
 def _new_pair(ncomp: Any, ctype: Any, cidx: Any, plen: Any, pseg: Any, seg_s: Any, seg_t: Any,
               seg_vec: Any, seg_inv: Any, tris: Any, nbr: Any, order: Any, other_arm: Any,
               arm_cap: Any, limb_ratio: Any, params: Any, fparams: Any) -> Any:
-    r = structref.new(PAIR)
+    r: Any = _new(PAIR)
     r.ncomp = ncomp
     r.ctype = ctype
     r.cidx = cidx
@@ -240,9 +243,10 @@ def make_record(kind: str, fields: Mapping[str, Any]) -> Any:
     if missing or extra:
         raise ValueError(f"{kind} record: missing {missing}, unknown {extra}")
     values = [_checked(kind, n, t, fields[n]) for n, t in spec]
-    if numba.config.DISABLE_JIT:
+    if getattr(numba.config, "DISABLE_JIT", False):
         return SimpleNamespace(**dict(zip(names, values, strict=True)))
-    return ctor(*values)
+    make: Any = ctor
+    return make(*values)
 
 
 __all__ = ["ENCODING", "ENCODING_FIELDS", "AVATAR", "AVATAR_FIELDS", "PAIR", "PAIR_FIELDS",
