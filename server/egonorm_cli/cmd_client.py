@@ -2,7 +2,8 @@
 
 Subscribes to a running server (:mod:`egonorm_client.client`), shows a live one-line status
 on a terminal (rate, latency, dropped frames) and optionally records every chosen stream to
-BVH (:mod:`egonorm_client.recorder`). Ctrl-C stops it cleanly: the recordings are complete.
+BVH (:mod:`egonorm_client.recorder`). Ctrl-C or SIGTERM stops it cleanly: the recordings
+are complete and the summary is printed, also when the parent ignores SIGINT.
 """
 
 from __future__ import annotations
@@ -11,9 +12,11 @@ import argparse
 import asyncio
 import os
 import shutil
+import signal
 import sys
+import threading
 import time
-from typing import TextIO
+from typing import Any, TextIO
 
 from egonorm_client.client import ClientError, Session
 from egonorm_client.client import run as run_client
@@ -76,11 +79,38 @@ def _check(args: argparse.Namespace) -> None:
             raise UserError(f"--{key} must be positive, got {v}")
 
 
+class _Terminated:
+    """SIGTERM handler: stop like Ctrl-C does (the recordings are closed and the summary
+    printed), remembering that it was SIGTERM."""
+
+    def __init__(self) -> None:
+        self.seen = False
+
+    def __call__(self, signum: int, frame: object) -> None:
+        self.seen = True
+        signal.raise_signal(signal.SIGINT)
+
+
+def _stop_on_signals() -> tuple[_Terminated, dict[signal.Signals, Any]]:
+    """Ctrl-C works even when the parent started us with SIGINT ignored (a shell's
+    background job, some test runners): Python then never installs its own handler, so
+    install it; SIGTERM goes the same way. Returns the SIGTERM handler and the handlers
+    to restore (none off the main thread, where signals cannot be handled)."""
+    term = _Terminated()
+    if threading.current_thread() is not threading.main_thread():
+        return term, {}
+    old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, term)
+    return term, old
+
+
 def run(args: argparse.Namespace) -> int:
-    """Run the client until a stop condition or Ctrl-C; prints a summary."""
+    """Run the client until a stop condition, Ctrl-C or SIGTERM; prints a summary."""
     _check(args)
     session = Session()
     status = _StatusLine(sys.stderr)
+    term, old_handlers = _stop_on_signals()
     try:
         asyncio.run(run_client(
             args.url, session, streams=args.avatars, record=args.record, frames=args.frames,
@@ -91,7 +121,10 @@ def run(args: argparse.Namespace) -> int:
         status.end()
         raise UserError(str(e)) from None
     except KeyboardInterrupt:   # the usual way to stop: the recordings are closed already
-        session.stop_reason = "interrupted"
+        session.stop_reason = "terminated (SIGTERM)" if term.seen else "interrupted"
+    finally:
+        for signum, handler in old_handlers.items():
+            signal.signal(signum, handler)
     status.end()
     print(session.status(time.monotonic()))
     for path in session.files:

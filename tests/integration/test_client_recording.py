@@ -29,6 +29,7 @@ import numpy as np
 import pytest
 from egonorm_cli.cli import build_parser, main
 from egonorm_server.characters import load_character, performer_from_clip
+from process_helpers import reaped
 
 from egonorm_core.bvh import clip_to_motion, read_bvh
 from egonorm_core.fk import forward
@@ -175,20 +176,33 @@ def test_recording_equals_offline_retarget(replay_once: ServerProcess, tmp_path:
                            atol=2e-6)
 
 
-def test_ctrl_c_leaves_valid_files(looping: ServerProcess, tmp_path: Path) -> None:
+def _ignore_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)   # as a shell's background job starts it
+
+
+@pytest.mark.parametrize(("sig", "parent_ignores_sigint", "reason"), [
+    (signal.SIGINT, False, "interrupted"),
+    (signal.SIGINT, True, "interrupted"),
+    (signal.SIGTERM, False, "terminated (SIGTERM)"),
+], ids=["ctrl-c", "ctrl-c-sigint-ignored-by-parent", "sigterm"])
+def test_signal_leaves_valid_files_and_a_summary(looping: ServerProcess, tmp_path: Path,
+                                                 sig: int, parent_ignores_sigint: bool,
+                                                 reason: str) -> None:
     rec = tmp_path / "rec"
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    proc = subprocess.Popen([sys.executable, "-m", "egonorm_cli", "client",
-                             looping.url, "--record", str(rec), "--avatars", "ogre"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
-    log = rec / "ogre.frames.tsv"
-    deadline = time.monotonic() + 30
-    while time.monotonic() < deadline and (not log.is_file() or len(_frame_log(log)) < 100):
-        time.sleep(0.2)
-    proc.send_signal(signal.SIGINT)
-    out, err = proc.communicate(timeout=20)
+    with reaped(subprocess.Popen(
+            [sys.executable, "-m", "egonorm_cli", "client", looping.url, "--record", str(rec),
+             "--avatars", "ogre"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+            env=env, preexec_fn=_ignore_sigint if parent_ignores_sigint else None)) as proc:
+        log = rec / "ogre.frames.tsv"
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and (not log.is_file() or len(_frame_log(log)) < 100):
+            time.sleep(0.2)
+        proc.send_signal(sig)
+        out, err = proc.communicate(timeout=20)
     assert proc.returncode == 0, err
-    assert "wrote" in out and "ogre.bvh" in out
+    assert "wrote" in out and "ogre.bvh" in out and "stream(s)" in out   # the summary
+    assert f"stopped: {reason}" in err
     assert sorted(p.name for p in rec.glob("*.bvh")) == ["ogre.bvh"]   # subscribed to one
     clip = read_bvh(rec / "ogre.bvh")
     assert clip.num_frames == len(_frame_log(log)) >= 100
