@@ -12,7 +12,7 @@ from egonorm_cli.cli import main
 
 ROOT = Path(__file__).resolve().parents[2]
 EXAMPLES = sorted((ROOT / "configs" / "examples").glob("*.toml"))
-SOURCES = {"axis-bin", "axis-str", "vmc", "serial", "replay"}
+SOURCES = {"axis-bin", "axis-str", "vmc", "serial", "replay", "native"}
 
 
 def _busy(host: str, port: int, kind: int) -> bool:

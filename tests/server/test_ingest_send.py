@@ -23,6 +23,8 @@ from numpy.typing import NDArray
 
 from egonorm_core import quat
 from egonorm_core.bvh import clip_to_motion, motion_to_clip, read_bvh, write_bvh
+from egonorm_core.fk import forward
+from egonorm_core.humanoid import HumanoidMap, find_humanoid_map
 from egonorm_core.skeleton import Motion, Skeleton
 
 DATA = Path(__file__).resolve().parents[2] / "tests" / "data"
@@ -121,19 +123,52 @@ def test_axis_round_trip(receiver: socket.socket, tmp_path: Path, fmt: str) -> N
         assert np.allclose(f.translations, motion.translations[k], atol=1e-5)
 
 
-def test_axis_from_another_skeleton_sends_same_named_joints(receiver: socket.socket,
-                                                            capsys: pytest.CaptureFixture[str]
-                                                            ) -> None:
+def _bones(G: NDArray[np.float64], P: NDArray[np.float64], hmap: HumanoidMap
+           ) -> dict[str, NDArray[np.float64]]:
+    """Unit world directions (F, 3) of the body's long bones, by canonical name."""
+    out = {}
+    for a, b in (("hips", "head"), ("leftUpperArm", "leftLowerArm"),
+                 ("leftLowerArm", "leftHand"), ("rightUpperArm", "rightLowerArm"),
+                 ("rightLowerArm", "rightHand"), ("leftUpperLeg", "leftLowerLeg"),
+                 ("leftLowerLeg", "leftFoot"), ("rightUpperLeg", "rightLowerLeg"),
+                 ("rightLowerLeg", "rightFoot")):
+        d = P[:, hmap.index(b)] - P[:, hmap.index(a)]
+        out[f"{a}->{b}"] = d / np.linalg.norm(d, axis=-1, keepdims=True)
+    return out
+
+
+def test_axis_from_another_skeleton_goes_through_the_humanoid_map(
+        receiver: socket.socket, capsys: pytest.CaptureFixture[str]) -> None:
+    """A CMU clip sent as Axis data: decoded by the server's decoder onto the Axis skeleton,
+    every long bone points where the CMU bone points, and the hips stand at the Axis
+    skeleton's hip height (not lying, not huge)."""
     motion = clip_to_motion(read_bvh(THINKER))[0]
-    frames = decode(AxisBinaryDecoder(), send(receiver, THINKER, "axis-bin", "--frames", "5"))
-    assert "Axis joints found by name" in capsys.readouterr().err
+    frames = decode(AxisBinaryDecoder(), send(receiver, THINKER, "axis-bin", "--frames", "40"))
+    assert "through the humanoid map" in capsys.readouterr().err
     ax = axis_skeleton()
-    src = motion.skeleton
-    for k, f in enumerate(frames):
-        assert np.allclose(f.translations[0], motion.translations[k, 0], atol=1e-5)
-        for name in ("LeftArm", "RightForeArm", "Head"):
-            assert angle(f.rotations[ax.index(name)], motion.rotations[k, src.index(name)]) < 1e-5
-        assert np.allclose(f.rotations[ax.index("Spine3")], (1, 0, 0, 0), atol=1e-6)
+    got = Motion(ax, np.stack([f.rotations for f in frames]),
+                 np.stack([f.translations for f in frames]), motion.frame_time)
+    G_ax, P_ax = forward(got)
+    G_s, P_s = forward(Motion(motion.skeleton, motion.rotations[:40],
+                              motion.translations[:40], motion.frame_time))
+    src_bones = _bones(G_s, P_s, find_humanoid_map(motion.skeleton))
+    ax_bones = _bones(G_ax, P_ax, find_humanoid_map(ax))
+    for name, d in src_bones.items():
+        cos = np.sum(d * ax_bones[name], axis=-1)
+        assert cos.min() > 0.97, f"{name}: {np.degrees(np.arccos(cos.min())):.1f} deg off"
+    rest_y = P_ax[0, :, 1] - P_ax[0, :, 1].min()
+    hips = find_humanoid_map(ax).index("hips")
+    assert 0.8 < rest_y[hips] / 0.01 / 100 < 1.2   # about 1 m of leg, like the Axis skeleton
+
+
+def test_axis_from_a_non_humanoid_is_refused(receiver: socket.socket,
+                                             capsys: pytest.CaptureFixture[str]) -> None:
+    port = receiver.getsockname()[1]
+    assert main(["send", str(DATA / "pybvh_rotation_first_root.bvh"), "--to",
+                 f"udp://127.0.0.1:{port}", "--format", "axis-str"]) == 2
+    err = capsys.readouterr().err
+    assert "neither on the Axis skeleton nor a humanoid" in err and "missing:" in err
+    assert drain(receiver) == []
 
 
 def test_vmc_round_trip(receiver: socket.socket, tmp_path: Path) -> None:
