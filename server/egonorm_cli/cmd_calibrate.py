@@ -3,6 +3,10 @@
 Sends ``POST /control/calibrate?performer=NAME`` with ``Authorization: Bearer <token>`` to a
 running server. The token is ``--token``, else ``$EGONORM_TOKEN``, else the per-run token
 file the server wrote beside its configuration (``--config``; loopback servers only).
+
+A live source's calibration is stored beside the server's configuration and used by later
+starts (the answer says which file to delete to undo it); a replayed file's is for the
+running server only, so one command cannot spoil later demo runs.
 """
 
 from __future__ import annotations
@@ -64,6 +68,11 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"{url}: HTTP {e.code}: {text}") from None
     except (urllib.error.URLError, OSError) as e:
         raise UserError(f"{url}: cannot reach the server ({getattr(e, 'reason', e)})") from None
-    print(f"calibrated performer {body.get('performer')} from frame {body.get('seq')}"
-          + (f"; saved to {body['saved']}" if body.get("saved") else ""))
+    who = f"calibrated performer {body.get('performer')} from frame {body.get('seq')}"
+    if body.get("saved"):
+        print(f"{who}; stored in {body['saved']}: later starts of this config use it "
+              f"(to undo: delete that file and restart the server)")
+    else:
+        print(f"{who} ({body.get('note') or 'for this run only'}; nothing stored: restart "
+              "the server to undo)")
     return 0

@@ -144,6 +144,11 @@ class App:
         for p in self.config.performers:
             character = self._load_performer(p)
             cal = stored.get(p.name)
+            if cal is not None and not self._persists(p.name):
+                log.warning("performer %s: the calibration stored in %s is ignored: a "
+                            "replayed source is calibrated for one run only (delete the "
+                            "file to silence this)", p.name, self.calibration_file)
+                cal = None
             if cal is not None:
                 try:
                     character = calib.calibrated(character, cal)
@@ -316,9 +321,17 @@ class App:
             rt.warmup()
         return character, rts
 
+    def _persists(self, performer: str) -> bool:
+        """Whether a live calibration of ``performer`` is stored for later runs: not for a
+        replayed file (the demo must not keep whatever frame was playing), else when the
+        server has a configuration file."""
+        src = self.config.performer(performer).source
+        return self.calibration_file is not None and not isinstance(src, ReplaySourceConfig)
+
     async def calibrate(self, performer: str) -> dict[str, Any]:
         """Make the performer's current frame its calibration pose (from the next frame on)
-        and store it beside the configuration.
+        and, unless it replays a file, store it beside the configuration (``saved`` in the
+        answer: the file, or None with the reason in ``note``).
 
         Raises:
             KeyError: no such performer. LookupError: no frame received yet.
@@ -340,12 +353,16 @@ class App:
             chars = {n: (character if n == performer else r.character)
                      for n, r in self.pipeline.performers.items()}
             self._hello(chars, resend=True)
-            if self.calibration_file is not None:
-                await asyncio.to_thread(calib.save_calibration, self.calibration_file,
-                                        performer, cal)
+            saved = self.calibration_file if self._persists(performer) else None
+            if saved is not None:
+                await asyncio.to_thread(calib.save_calibration, saved, performer, cal)
         log.info("performer %s recalibrated from frame %d", performer, cal.seq)
+        note = None
+        if saved is None:
+            note = ("a replayed source: for this run only" if self.calibration_file is not None
+                    else "no configuration file: for this run only")
         return {"performer": performer, "seq": cal.seq,
-                "saved": str(self.calibration_file) if self.calibration_file else None,
+                "saved": str(saved) if saved is not None else None, "note": note,
                 "avatars": [a for a, _ in rts]}
 
     def health(self) -> dict[str, Any]:

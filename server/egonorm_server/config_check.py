@@ -172,10 +172,15 @@ def check_config(cfg: Config, bind: Callable[[str, int, int], str | None] = bind
         except UserError as e:
             problem(f"calibrations: {first_line(e)}")
             stored = {}
-        for name in stored:
-            if any(p.name == name for p in cfg.performers):
-                note(f"performer {name}: the stored calibration in {cal_file} is used instead "
-                     f"of calibration_frame (delete that file to go back)")
+        for p in cfg.performers:
+            if p.name not in stored:
+                continue
+            if isinstance(p.source, ReplaySourceConfig):
+                note(f"performer {p.name}: the calibration stored in {cal_file} is ignored "
+                     "(a replayed source is calibrated for one run only; delete the file)")
+            else:
+                note(f"performer {p.name}: the calibration stored in {cal_file} is used "
+                     "instead of calibration_frame (delete that file to go back)")
 
     for i, a in enumerate(cfg.avatars):
         try:

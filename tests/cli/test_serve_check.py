@@ -3,6 +3,7 @@ config is one line naming its key, and the exit status is 2."""
 
 from __future__ import annotations
 
+import json
 import socket
 import tomllib
 from pathlib import Path
@@ -158,14 +159,28 @@ def test_invalid_file_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[
     assert err.count("\n") == 1 and "server" in err and "prot" in err
 
 
-def test_stored_calibration_is_a_note(tmp_path: Path,
-                                      capsys: pytest.CaptureFixture[str]) -> None:
-    cfg = tmp_path / "replay.toml"
-    cfg.write_text((ROOT / "configs" / "examples" / "replay.toml").read_text()
-                   .replace('port = 8765', 'port = 0'))
-    (tmp_path / "replay.toml.calibration.json").write_text(
-        '{"performers": {"take": {"joints": ["Hips"], "rotations": [[1, 0, 0, 0]], '
-        '"translations": [[0, 1, 0]]}}}')
+@pytest.mark.parametrize(("example", "performer", "said"), [
+    ("native.toml", "alice", "is used instead of calibration_frame"),
+    ("replay.toml", "take", "is ignored (a replayed source"),
+])
+def test_stored_calibration_is_a_note(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                      example: str, performer: str, said: str) -> None:
+    cfg, _, _ = _free_copy(ROOT / "configs" / "examples" / example, tmp_path)
+    (tmp_path / f"{example}.calibration.json").write_text(json.dumps({"performers": {
+        performer: {"joints": ["Hips"], "rotations": [[1, 0, 0, 0]],
+                    "translations": [[0, 1, 0]]}}}))
     assert main(["serve", "--config", str(cfg), "--check"]) == 0
     out = capsys.readouterr().out
-    assert "note: performer take: the stored calibration" in out and "delete" in out
+    assert f"note: performer {performer}: the calibration stored in" in out and said in out
+
+
+def _free_copy(src: Path, tmp: Path) -> tuple[Path, int, int]:
+    """``src`` with port 0 for the server and a free UDP port for its source."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        udp = s.getsockname()[1]
+    text = src.read_text().replace("port = 8765", "port = 0")
+    text = text.replace("port = 7000,", f"port = {udp},")
+    cfg = tmp / src.name
+    cfg.write_text(text)
+    return cfg, 0, udp
