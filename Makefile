@@ -3,6 +3,7 @@ PYTHON ?= python3
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-stamp
+RUNTIME_STAMP := $(VENV)/.runtime-stamp
 WEB    := clients/web
 NODE_STAMP := $(WEB)/node_modules/.installed-stamp
 
@@ -10,10 +11,18 @@ NODE_STAMP := $(WEB)/node_modules/.installed-stamp
 
 setup: $(STAMP) $(NODE_STAMP)
 
+# everything: the runtime, the test and dev extras (`make test`, `make lint`)
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -e '.[test,dev]'
+	touch $@ $(RUNTIME_STAMP)
+
+# the runtime only (`make demo`); a full install above includes it
+$(RUNTIME_STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e .
 	touch $@
 
 # three.js for the viewer, from the npm registry, served locally (no CDN)
@@ -21,7 +30,7 @@ $(NODE_STAMP): $(WEB)/package.json
 	cd $(WEB) && npm install --no-audit --no-fund --loglevel=error
 	touch $@
 
-demo: setup
+demo: $(RUNTIME_STAMP) $(NODE_STAMP)
 	$(VENV)/bin/egonorm serve --config configs/default.toml
 
 test: setup
