@@ -6,12 +6,13 @@ import * as THREE from 'three';
 import { CSS2DObject } from 'three/addons/renderers/CSS2DRenderer.js';
 import { ContactFinder, contactsFromServer } from './contacts.js';
 import { point, skinVertices, worldRotations } from './kinematics.js';
+import { CONTACT_COLOR } from './layout.js';
 
 const UNIT_SPHERE = new THREE.SphereGeometry(1, 24, 16);
 const UNIT_TUBE = new THREE.CylinderGeometry(1, 1, 1, 20, 1, true);
 const JOINT_DOT = new THREE.SphereGeometry(0.011, 10, 8);
 const Y = new THREE.Vector3(0, 1, 0);
-const HOT = new THREE.Color(0xffb347);
+const HOT = new THREE.Color(CONTACT_COLOR); // no figure colour is near it (layout.js)
 const REGION_SHADE = { head: 1.12, chest: 1.0, belly: 0.9, pelvis: 0.8 };
 
 const hotMaterial = new THREE.MeshStandardMaterial({

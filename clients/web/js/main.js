@@ -5,11 +5,10 @@ import * as THREE from 'three';
 import { Connection, serverUrl } from './connection.js';
 import { Figure } from './figure.js';
 import { Hud, Stats } from './hud.js';
+import { colorsFor } from './layout.js';
 import { Panel } from './panel.js';
 import { Stage } from './stage.js';
 
-const PERFORMER_COLOR = '#c9d2e3';
-const AVATAR_COLORS = ['#3fc1b0', '#f2a541', '#9b7bff', '#f25f5c', '#5aa9e6', '#b8d26a', '#ff8fb1'];
 const HUD_INTERVAL_MS = 250;
 
 const stats = new Stats();
@@ -73,15 +72,6 @@ function applyView(fig) {
   fig.label.visible = view.labels;
 }
 
-function colorsFor(streams) {
-  const colors = new Map();
-  let k = 0;
-  for (const s of streams) {
-    colors.set(s.name, s.isPerformer ? PERFORMER_COLOR : AVATAR_COLORS[k++ % AVATAR_COLORS.length]);
-  }
-  return colors;
-}
-
 // One row per performer: the performer, then its avatars (avatars of unknown performers last).
 function rowsOf(streams) {
   const rows = new Map();
@@ -134,6 +124,7 @@ connection = new Connection(serverUrl(window.location), {
   onError: (err) => stats.error(err),
   onStatus: (text, state) => {
     hud.setStatus(`${text}`, state);
+    if (state === 'connected' && !stats.public.connected) stats.onConnect();
     stats.public.connected = state === 'connected';
     stats.public.connections = connection?.connections ?? 0;
   },

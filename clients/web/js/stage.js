@@ -1,10 +1,13 @@
 // The scene around the figures: renderer, lights, floor and grid, an orbit camera that can
 // follow the performers, and the label layer. Figures are laid out one row per performer
-// (the performer first, then its avatars), offset along X, every body standing on y = 0.
+// (the performer first, then its avatars), the rows side by side along X (layout.js
+// `rowSlots`), every body standing on y = 0; labels that would overlap on screen move up
+// (layout.js `stagger`).
 
 import * as THREE from 'three';
 import { OrbitControls } from 'three/addons/controls/OrbitControls.js';
 import { CSS2DRenderer } from 'three/addons/renderers/CSS2DRenderer.js';
+import { rowSlots, stagger } from './layout.js';
 
 const BACKGROUND = 0x151821;
 const Y = new THREE.Vector3(0, 1, 0);
@@ -111,21 +114,44 @@ export class Stage {
 
   // Place figures (array of rows of Figure) side by side; frame them with the camera.
   layout(rows) {
-    const tallest = Math.max(1.2, ...rows.flat().map((f) => f.info.body.height));
-    const spacing = 0.9 * tallest;
-    const widest = Math.max(1, ...rows.map((r) => r.length));
-    rows.forEach((row, r) => {
-      row.forEach((fig, i) => {
-        fig.slot = new THREE.Vector3((i - (row.length - 1) / 2) * spacing, -fig.info.body.floor,
-          -r * 1.6 * spacing);
-      });
-    });
+    // each row is centred on where its performer stood in the rest (calibration) pose
+    const rest = (fig) => {
+      const h = fig.info.humanoid.hips ?? 0;
+      const p = fig.info.rest.pos;
+      return p.length > 3 * h + 2 ? [p[3 * h], p[3 * h + 2]] : [0, 0];
+    };
+    const { slots, width, tall } = rowSlots(rows.map((row) => {
+      const [x, z] = rest(row.find((f) => f.info.isPerformer) ?? row[0]);
+      return row.map((f) => ({ height: f.info.body.height, floor: f.info.body.floor,
+        restX: x, restZ: z }));
+    }));
+    rows.forEach((row, r) => row.forEach((fig, i) => {
+      const s = slots[r][i];
+      fig.slot = new THREE.Vector3(s.x, s.y, s.z);
+    }));
     this.rows = rows;
     this.heading = 0;
     this.snap = true; // the first heading is taken at once, later ones smoothly
     this.place();
-    this.framed = [widest * spacing, tallest];
-    if (!this.userMoved) this.frame(widest * spacing, tallest);
+    this.framed = [width, tall];
+    if (!this.userMoved) this.frame(width, tall);
+  }
+
+  // Move labels that cover each other apart (one layout read per frame).
+  unstackLabels() {
+    const els = this.rows.flat().filter((f) => f.group.visible && f.label.visible)
+      .map((f) => f.label.element).filter((el) => el.style.display !== 'none');
+    const rects = els.map((el) => {
+      const r = el.getBoundingClientRect();
+      const off = el.egonormOffset ?? 0;
+      return { left: r.left, top: r.top + off, width: r.width, height: r.height };
+    });
+    stagger(rects).forEach((off, i) => {
+      if (els[i].egonormOffset !== off) {
+        els[i].egonormOffset = off;
+        els[i].style.marginTop = `${-off}px`;
+      }
+    });
   }
 
   // Put the camera where a row `width` metres wide of figures `tall` metres high fits.
@@ -186,5 +212,6 @@ export class Stage {
     this.controls.update();
     this.renderer.render(this.scene, this.camera);
     this.labels.render(this.scene, this.camera);
+    this.unstackLabels();
   }
 }
