@@ -24,6 +24,7 @@ from egonorm_server.app import App
 from egonorm_server.calibration import calibration_path, token_path
 from egonorm_server.config import load_config
 from egonorm_server.ingest.native import encode_frame
+from process_helpers import reaped
 from websockets.asyncio.client import connect
 
 from egonorm_core.bvh import clip_to_motion, read_bvh
@@ -97,17 +98,18 @@ async def first_pose(port: int) -> dict[str, object]:
 def test_signal_during_recording_leaves_a_complete_bvh(tmp_path: Path, sig: int) -> None:
     cfg = serve_config(tmp_path)
     proc, port = start_server(cfg)
-    try:
-        pose = asyncio.run(first_pose(port))
-        rot = np.frombuffer(pose["rot"], "<f4").reshape(-1, 4)  # type: ignore[call-overload]
-        np.testing.assert_allclose(np.linalg.norm(rot, axis=1), 1.0, atol=1e-5)
-        deadline = time.monotonic() + 30
-        while healthz(port)["recordings"][0]["frames"] < 10:  # type: ignore[index]
-            assert time.monotonic() < deadline
-            time.sleep(0.05)
-    finally:
-        proc.send_signal(sig)
-        out, err = proc.communicate(timeout=30)
+    with reaped(proc):   # ended even when an assertion fails half-way
+        try:
+            pose = asyncio.run(first_pose(port))
+            rot = np.frombuffer(pose["rot"], "<f4").reshape(-1, 4)  # type: ignore[call-overload]
+            np.testing.assert_allclose(np.linalg.norm(rot, axis=1), 1.0, atol=1e-5)
+            deadline = time.monotonic() + 30
+            while healthz(port)["recordings"][0]["frames"] < 10:  # type: ignore[index]
+                assert time.monotonic() < deadline
+                time.sleep(0.05)
+        finally:
+            proc.send_signal(sig)
+            out, err = proc.communicate(timeout=30)
     assert proc.returncode == 0, err
     assert out.strip().endswith("egonorm: stopped")
     take = tmp_path / "takes" / "ogre.bvh"
