@@ -20,7 +20,7 @@ import signal
 import sys
 from pathlib import Path
 
-from egonorm_server.app import App
+from egonorm_server.app import App, url_host
 from egonorm_server.characters import CharacterFileError
 from egonorm_server.config import Config, default_config_path, load_config
 from egonorm_server.config_check import check_config
@@ -106,9 +106,9 @@ def check(args: argparse.Namespace) -> int:
         print(f"{where}: {len(res.problems)} problem(s)", file=sys.stderr)
         return 2
     host, port = cfg.server.host, cfg.server.port
+    at = f"http://{url_host(host)}:{port}/" if port else f"a free port on {host}"
     print(f"{where}: ok: {len(cfg.performers)} performer(s), {len(cfg.avatars)} avatar(s), "
-          f"{len(cfg.outputs)} output(s); the viewer would be at "
-          f"http://{host if ':' not in host else f'[{host}]'}:{port}/")
+          f"{len(cfg.outputs)} output(s); the viewer would be at {at}")
     return 0
 
 
