@@ -233,9 +233,9 @@ class Verifier:
         self.done = False
         if self.before is None:
             self.done = True
-            print(f"egonorm send: no server answers at {url}/healthz for performer "
-                  f"{performer!r}; sending anyway (is `egonorm serve` running?)",
-                  file=sys.stderr)
+            print(f"egonorm send: cannot read performer {performer!r}'s frame count at "
+                  f"{url}/healthz (no server there, or it wants ${TOKEN_ENV}); sending "
+                  "without checking", file=sys.stderr)
 
     def check(self, sent: int) -> None:
         """Compare the server's counts with the frames sent (called once)."""

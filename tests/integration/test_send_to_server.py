@@ -119,4 +119,4 @@ def test_verifier_says_loudly_when_nothing_arrived(capsys: pytest.CaptureFixture
 def test_no_server_is_said_and_sending_goes_on(capsys: pytest.CaptureFixture[str]) -> None:
     v = cmd_send.Verifier("http://127.0.0.1:1", "alice", lambda url, p: None)
     assert v.done and v.ok is None
-    assert "no server answers" in capsys.readouterr().err
+    assert "cannot read performer 'alice'" in capsys.readouterr().err
