@@ -1,5 +1,5 @@
 // Run the viewer's layout and HUD decisions (clients/web/js/layout.js, hud.js's Stats) in
-// node on made-up inputs; prints JSON for tests/integration/test_viewer_layout.py.
+// node on made-up inputs; prints JSON for tests/integration/test_client_web_layout.py.
 //
 //   node viewer_layout.mjs
 
