@@ -132,3 +132,9 @@ def test_cli_modules_live_in_the_cli_package() -> None:
     server = PACKAGES["egonorm_server"]
     assert not list(server.glob("cmd_*.py")) and not (server / "cli.py").exists()
     assert not (server / "evaluate.py").exists() and not (server / "report_plots.py").exists()
+
+
+def test_test_module_names_are_unique() -> None:
+    """Test folders are not packages, so two test files may not share a name."""
+    names = [p.name for p in (ROOT / "tests").rglob("test_*.py")]
+    assert sorted(n for n in set(names) if names.count(n) > 1) == []
