@@ -32,7 +32,7 @@ USER_ERRORS = (UserError, BvhError, HumanoidMapError, SkeletonError, CharacterEr
                PermissionError, NotADirectoryError)
 
 COMMANDS = ("retarget", "inspect", "characters", "serve", "send", "calibrate", "client",
-            "bench", "evaluate")
+            "bench", "evaluate", "calibrate_body")
 
 
 _NUMBER = re.compile(r"^-\d|^-\.\d")
