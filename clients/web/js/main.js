@@ -6,11 +6,10 @@ import { fetchAvatarIndex, loadAvatarModel } from './avatar_model.js';
 import { Connection, serverUrl } from './connection.js';
 import { Figure } from './figure.js';
 import { Hud, Stats } from './hud.js';
+import { colorsFor } from './layout.js';
 import { Panel } from './panel.js';
 import { Stage } from './stage.js';
 
-const PERFORMER_COLOR = '#c9d2e3';
-const AVATAR_COLORS = ['#3fc1b0', '#f2a541', '#9b7bff', '#f25f5c', '#5aa9e6', '#b8d26a', '#ff8fb1'];
 const HUD_INTERVAL_MS = 250;
 
 const stats = new Stats();
@@ -75,15 +74,6 @@ function applyView(fig) {
   if (fig.model) fig.model.root.visible = view.bodies && view.avatarMesh;
   fig.skeleton.visible = view.skeletons;
   fig.label.visible = view.labels;
-}
-
-function colorsFor(streams) {
-  const colors = new Map();
-  let k = 0;
-  for (const s of streams) {
-    colors.set(s.name, s.isPerformer ? PERFORMER_COLOR : AVATAR_COLORS[k++ % AVATAR_COLORS.length]);
-  }
-  return colors;
 }
 
 // One row per performer: the performer, then its avatars (avatars of unknown performers last).
@@ -166,6 +156,7 @@ connection = new Connection(serverUrl(window.location), {
   onError: (err) => stats.error(err),
   onStatus: (text, state) => {
     hud.setStatus(`${text}`, state);
+    if (state === 'connected' && !stats.public.connected) stats.onConnect();
     stats.public.connected = state === 'connected';
     stats.public.connections = connection?.connections ?? 0;
   },
