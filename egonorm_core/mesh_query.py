@@ -14,7 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ._jit import njit
-from .body import winding_number
+from .body_reference import winding_number
 from .geometry import closest_on_triangle
 
 

@@ -19,8 +19,8 @@ PACKAGES = {
     "egonorm_eval": ROOT / "server" / "egonorm_eval",
     "egonorm_client": ROOT / "clients" / "python" / "egonorm_client",
 }
-#: modules being split in the core's own rewrite (the only ones allowed over the limit)
-LONG_ALLOWED = {"egonorm_core.pair", "egonorm_core.body", "egonorm_core.metrics"}
+#: modules allowed over the limit (none)
+LONG_ALLOWED: set[str] = set()
 MAX_LINES = 500
 
 

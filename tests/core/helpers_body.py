@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from egonorm_core import body as B
+from egonorm_core import body_reference as R
 from egonorm_core.character import Character
 
 OWN_CHAIN = {
@@ -29,7 +30,7 @@ def region_distance(ch: Character, verts: np.ndarray, P: np.ndarray, point: np.n
     best = np.inf
     for t, tri in enumerate(b.tris):
         if b.tri_region[t] == region:
-            best = min(best, B.point_triangle_distance(point, *verts[tri]))
+            best = min(best, R.point_triangle_distance(point, *verts[tri]))
     for c in range(len(b.cap_j0)):
         if b.cap_region[c] == region:
             best = min(best, _capsule_distance(P, b, c, point))
@@ -46,8 +47,8 @@ def penetration(ch: Character, verts: np.ndarray, P: np.ndarray, effector: str,
     b = ch.body
     r = b.hand_radius if effector.endswith("Hand") else b.foot_radius
     p = P[ch.humanoid.index(effector)]
-    dist = min(B.point_triangle_distance(p, *verts[tri]) for tri in b.tris)
-    sd = -dist if B.winding_number(verts, b.tris, p) > 0.5 else dist
+    dist = min(R.point_triangle_distance(p, *verts[tri]) for tri in b.tris)
+    sd = -dist if R.winding_number(verts, b.tris, p) > 0.5 else dist
     depth = max(0.0, r - sd)
     for c in range(len(b.cap_j0)):
         if b.cap_region[c] not in OWN_CHAIN[effector]:
@@ -60,4 +61,4 @@ def penetration(ch: Character, verts: np.ndarray, P: np.ndarray, effector: str,
 def inside_overlap(ch: Character, verts: np.ndarray, P: np.ndarray, effector: str) -> bool:
     """Whether the effector joint lies inside both closed parts (head blob and torso)."""
     p = P[ch.humanoid.index(effector)]
-    return B.winding_number(verts, ch.body.tris, p) > 1.5
+    return R.winding_number(verts, ch.body.tris, p) > 1.5

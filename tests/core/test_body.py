@@ -25,11 +25,9 @@ from egonorm_core.body import (
     body_world,
     body_world_into,
     build_body_model,
-    mesh_volume,
     place_vertices_into,
-    signed_distance_numpy,
-    winding_number,
 )
+from egonorm_core.body_reference import mesh_volume, signed_distance_numpy, winding_number
 from egonorm_core.bvh import clip_to_motion, read_bvh
 from egonorm_core.character import (
     Character,

@@ -12,7 +12,8 @@ from calib_take import KNOWN, PINS, PROTOCOL, build_take, known_performer, typic
 from helpers_body import region_distance
 
 from egonorm_core import body as B
-from egonorm_core.body import BodyParams, body_world, build_body_model, signed_distance_numpy
+from egonorm_core import body_reference as R
+from egonorm_core.body import BodyParams, body_world, build_body_model
 from egonorm_core.body_bounds import leg_axis_distances, segment_distances
 from egonorm_core.body_fit import (
     FIT_KEYS,
@@ -29,6 +30,7 @@ from egonorm_core.body_holds import (
     palm_speed,
     take_pose,
 )
+from egonorm_core.body_reference import signed_distance_numpy
 from egonorm_core.bvh import clip_to_motion, read_bvh
 from egonorm_core.character import Character, character_from_motion
 from egonorm_core.skeleton import Motion
@@ -344,8 +346,8 @@ def test_arms_hanging_close_shrink_the_arm_radius() -> None:
             ua, la = P[h.index(side + "UpperArm")], P[h.index(side + "LowerArm")]
             for t in (0.5, 0.75, 1.0):
                 p = ua + t * (la - ua)
-                d = min(B.point_triangle_distance(p, *verts[tri]) for tri in r.model.tris)
-                if B.winding_number(verts, r.model.tris, p) > 0.5:
+                d = min(R.point_triangle_distance(p, *verts[tri]) for tri in r.model.tris)
+                if R.winding_number(verts, r.model.tris, p) > 0.5:
                     d = -d
                 worst = min(worst, d - ru)
         clear.append(worst)

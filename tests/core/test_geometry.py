@@ -7,6 +7,7 @@ import pytest
 from egonorm_server.characters import load_character
 
 from egonorm_core import body as B
+from egonorm_core import body_reference as R
 from egonorm_core import geometry as geo
 from egonorm_core.egocentric_ref import closest_on_triangle_ref
 
@@ -29,9 +30,9 @@ def test_mesh_sign_agrees_with_winding_number(name: str) -> None:
     disagree = 0
     for p in pts:
         d, qx, qy, qz, t = geo.mesh_signed_distance(verts, tris, spheres, vn, nbr, *p)
-        ref = min(B.point_triangle_distance(p, *verts[tr]) for tr in tris)
+        ref = min(R.point_triangle_distance(p, *verts[tr]) for tr in tris)
         assert abs(abs(d) - ref) < 1e-9
-        inside = B.winding_number(verts, tris, p) > 0.5
+        inside = R.winding_number(verts, tris, p) > 0.5
         if ref > 1e-6 and (d < 0) != inside:
             disagree += 1
     # the head blob and the torso overlap: points inside both parts near one part's surface

@@ -17,9 +17,8 @@ from egonorm_core.body import (
     RIGHT_HAND,
     RIGHT_UPPER_LEG,
     body_world,
-    point_triangle_distance,
-    winding_number,
 )
+from egonorm_core.body_reference import point_triangle_distance, winding_number
 from egonorm_core.character import character_from_proportions
 
 HAND_R, FOREARM_R, LEG_R, FOOT_R = 0.03, 0.02, 0.06, 0.04

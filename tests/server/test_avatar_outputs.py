@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 from avatar_builder import write_avatar
-from egonorm_server.characters import load_character, performer_from_clip
 from egonorm_cli.cli import main
+from egonorm_server.characters import load_character, performer_from_clip
 from egonorm_server.metrics import Metrics
 from egonorm_server.outputs import UNITY_BONES, VmcBones, VmcSender
 from egonorm_server.pipeline import StreamPose
