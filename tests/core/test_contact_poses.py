@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from egonorm_server.characters import load_character
 from helpers_body import penetration, region_distance
-from poses import lay_hand, reach, region_surface_point, relaxed_arms, world
+from poses import lay_hand, reach, region_surface_point, relaxed_arms, set_world_rotation, world
 
 from egonorm_core import body as B
 from egonorm_core import quat
@@ -62,6 +62,32 @@ def _pose(perf, case: str):
         # the palm along the top of the forearm
         lay_hand(perf, rot, trans, "right", radial, along=axis)
         return rot, trans, [("rightHand", B.LEFT_LOWER_ARM)]
+    if case == "hand_on_knee":
+        # seated (thighs forward, shins down; no chair), the left hand resting on the left knee
+        h = perf.humanoid
+        x_axis = np.array([1.0, 0.0, 0.0])
+        for side in ("left", "right"):
+            for joint, angle in ((side + "UpperLeg", -90.0), (side + "LowerLeg", 90.0)):
+                g, _ = world(perf, rot, trans)
+                j = h.index(joint)
+                turn = quat.from_axis_angle(x_axis, np.radians(angle))
+                set_world_rotation(perf, rot, trans, j, quat.mul(turn, g[j]))
+        # leaning forward, so that the hand reaches the knee
+        g, _ = world(perf, rot, trans)
+        j = h.index("spine")
+        set_world_rotation(perf, rot, trans, j,
+                           quat.mul(quat.from_axis_angle(x_axis, np.radians(40.0)), g[j]))
+        _, p = world(perf, rot, trans)
+        cap = list(perf.body.cap_region).index(B.LEFT_UPPER_LEG)
+        knee = p[h.index("leftLowerLeg")]
+        up = np.array([0.0, 1.0, 0.0])
+        # on top of the thigh just behind the knee, where a palm rests
+        thigh = p[h.index("leftUpperLeg")]
+        axis = (knee - thigh) / np.linalg.norm(knee - thigh)
+        spot = knee - 0.25 * perf.body.params.hand_length * axis
+        reach(perf, rot, trans, "left", spot + up * (perf.body.cap_radius[cap] + r_h))
+        lay_hand(perf, rot, trans, "left", up, along=axis)
+        return rot, trans, [("leftHand", B.LEFT_UPPER_LEG)]
     raise ValueError(case)
 
 
@@ -73,6 +99,7 @@ CASES = [
     ("hands_on_hips", ["ogre", "child", "longarms", "shortarms", "slim"]),
     ("arms_crossed", ["child", "ogre", "giant", "longarms", "shortarms", "slim"]),
     ("hand_on_forearm", ["child", "ogre", "giant", "longarms", "slim"]),
+    ("hand_on_knee", ["child", "ogre", "giant", "longarms", "shortarms", "slim"]),
 ]
 
 
