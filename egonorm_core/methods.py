@@ -76,6 +76,11 @@ class MethodSettings:
     filter_beta: float = 0.5
     filter_d_cutoff: float = 1.0
 
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.far_start <= self.far_end:
+            raise ValueError(f"far_start ({self.far_start}) must be >= 0 and at most far_end "
+                             f"({self.far_end})")
+
     @classmethod
     def from_mapping(cls, d: dict[str, Any]) -> MethodSettings:
         """Settings from a mapping; unknown keys raise ValueError naming the valid ones."""
