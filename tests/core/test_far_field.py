@@ -98,3 +98,11 @@ def test_blend_is_continuous_as_the_hand_leaves_the_body(macarena) -> None:
     steps_a = np.array(steps)
     # 0.5 degree of shoulder rotation moves a ~0.8 m arm by ~7 mm: allow 4x that, anywhere
     assert steps_a.max() <= 4.0 * np.median(steps_a) + 1e-3, steps_a.max()
+
+
+def test_far_band_must_be_ordered() -> None:
+    from egonorm_core.methods import MethodSettings
+
+    with pytest.raises(ValueError, match="far_start"):
+        MethodSettings(far_start=0.3, far_end=0.1)
+    assert MethodSettings(far_start=0.1, far_end=0.1).far_end == 0.1
