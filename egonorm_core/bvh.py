@@ -20,15 +20,17 @@ from __future__ import annotations
 import math
 import os
 import re
+import warnings
 from collections.abc import Iterable, Iterator
 
 import numpy as np
 
 from .bvh_clip import CHANNEL_NAMES, BvhClip, BvhError
+from .bvh_limits import DEFAULT_LIMITS, MAX_CHANNELS_PER_JOINT, BvhLimits, BvhWarning
 from .bvh_motion import clip_height, clip_to_motion, motion_to_clip, resolve_units, rest_positions
 from .bvh_write import portable, write_bvh
 
-__all__ = ["BvhError", "BvhClip", "parse_bvh", "read_bvh", "write_bvh", "portable",
+__all__ = ["BvhError", "BvhClip", "BvhLimits", "BvhWarning", "DEFAULT_LIMITS", "parse_bvh", "read_bvh", "write_bvh", "portable",
            "clip_to_motion", "motion_to_clip", "clip_height", "resolve_units",
            "rest_positions", "CHANNEL_NAMES"]
 
@@ -64,7 +66,8 @@ class _Joint:
         self.channels: tuple[str, ...] | None = () if is_end else None
 
 
-def _parse_hierarchy(lines: Iterator[tuple[int, str]], source: str) -> tuple[list[_Joint], int]:
+def _parse_hierarchy(lines: Iterator[tuple[int, str]], source: str,
+                     limits: BvhLimits) -> tuple[list[_Joint], int]:
     """Read up to and including MOTION. Returns the joints and the MOTION line number."""
     joints: list[_Joint] = []
     stack: list[int] = []          # open joints
@@ -81,6 +84,11 @@ def _parse_hierarchy(lines: Iterator[tuple[int, str]], source: str) -> tuple[lis
     def what_open() -> str:
         j = joints[stack[-1]]
         return f"'}}' closing {label(j)} (opened on line {j.line})"
+
+    def check_room(ln: int) -> None:
+        if len(joints) >= limits.max_joints:
+            raise err(ln, f"more than {limits.max_joints} joints (End Sites included; the "
+                          "limit max_joints)")
 
     def check_complete(j: _Joint, ln: int, why: str) -> None:
         if j.offset is None:
@@ -120,6 +128,7 @@ def _parse_hierarchy(lines: Iterator[tuple[int, str]], source: str) -> tuple[lis
                     if parent.is_end:
                         raise err(ln, "an End Site cannot have children")
                     check_complete(parent, ln, "before its first child")
+                check_room(ln)
                 joints.append(_Joint(name, stack[-1] if stack else -1, ln, False))
                 pending = len(joints) - 1
                 i = len(toks) - (1 if opens else 0)
@@ -132,12 +141,16 @@ def _parse_hierarchy(lines: Iterator[tuple[int, str]], source: str) -> tuple[lis
                 if parent.is_end:
                     raise err(ln, "an End Site cannot have children")
                 check_complete(parent, ln, "before its End Site")
+                check_room(ln)
                 joints.append(_Joint("", stack[-1], ln, True))
                 pending = len(joints) - 1
                 i += 2
             elif tok == "{":
                 if pending is None:
                     raise err(ln, "unexpected '{' (expected after ROOT, JOINT or End Site)")
+                if len(stack) >= limits.max_depth:
+                    raise err(ln, f"joints nested deeper than {limits.max_depth} levels "
+                                  "(the limit max_depth)")
                 stack.append(pending)
                 pending = None
                 i += 1
@@ -174,6 +187,9 @@ def _parse_hierarchy(lines: Iterator[tuple[int, str]], source: str) -> tuple[lis
                 count = toks[i + 1] if i + 1 < len(toks) else ""
                 if not _is_count(count):
                     raise err(ln, f"expected CHANNELS followed by a count, got {count!r}")
+                if len(count) > 2 or int(count) > MAX_CHANNELS_PER_JOINT:
+                    raise err(ln, f"expected a CHANNELS count of 0..{MAX_CHANNELS_PER_JOINT}, "
+                                  f"got {_show(count, 20)}")
                 k = int(count)
                 given = toks[i + 2:i + 2 + k]
                 if len(given) != k:
@@ -260,28 +276,34 @@ def _end_site_names(joints: list[_Joint]) -> list[str]:
     return names
 
 
-def parse_bvh(text: str | Iterable[str], source: str = "<string>") -> BvhClip:
+def parse_bvh(text: str | Iterable[str], source: str = "<string>",
+              limits: BvhLimits = DEFAULT_LIMITS) -> BvhClip:
     """Parse BVH text into a :class:`BvhClip` (file units, degrees; nothing converted).
 
     Args:
         text: the whole file as one string, or an iterable of lines (e.g. an open text
             file; each item is one line, its trailing newline optional).
         source: name used in error messages and stored in the clip.
+        limits: what the text may declare (:class:`~egonorm_core.bvh_limits.BvhLimits`);
+            each count is checked before anything of its size is allocated.
 
     Accepted: any channel order per joint (root rotations before positions too), 0-6
     channels on any joint, position channels on non-root joints, CRLF, tabs, blank lines
     anywhere outside motion rows, ``Frames:<TAB>``, exponent notation, keywords in any case.
+    Frame lines beyond the ``Frames:`` count (a recorder killed between writing a frame and
+    updating its count) are read as frames, and an incomplete last line beyond the count is
+    dropped, each with a :class:`~egonorm_core.bvh_limits.BvhWarning`.
 
     Rejected with :class:`BvhError` (message ``"source:line: what was expected"``): a second
     ROOT (only one skeleton per file; the error names the second ROOT's line), unbalanced
     braces, unknown or repeated channels, a joint without OFFSET or CHANNELS, duplicate
     joint names, a missing or bad ``Frames:``/``Frame Time:`` line, a zero, negative or
     non-finite frame time, a motion line with the wrong number of values, a non-numeric,
-    NaN or infinite value, fewer frame lines than ``Frames:`` says (truncated file) and
-    more non-blank lines than it says.
+    NaN or infinite value, fewer frame lines than ``Frames:`` says (truncated file), other
+    text after the frames, and anything beyond ``limits``.
     """
     lines = iter(_numbered_lines(text))
-    joints, last = _parse_hierarchy(lines, source)
+    joints, last = _parse_hierarchy(lines, source, limits)
     names = _end_site_names(joints)
     seen: set[str] = set()
     for j in joints:
@@ -298,7 +320,15 @@ def parse_bvh(text: str | Iterable[str], source: str = "<string>") -> BvhClip:
     if m is None or not _is_count(m.group(1)):
         raise BvhError(source, ln, f"expected 'Frames: <count>' (a non-negative integer), "
                                    f"got {_show(raw)}")
-    nframes, frames_line = int(m.group(1)), ln
+    count_text = m.group(1).lstrip("0") or "0"
+    width = max(ncol, len(joints))
+    if len(count_text) > 18 or int(count_text) > limits.max_frames:
+        raise BvhError(source, ln, f"'Frames: {_show(count_text, 20)[1:-1]}' is more than "
+                                   f"{limits.max_frames} frames (the limit max_frames)")
+    nframes, frames_line = int(count_text), ln
+    if nframes * width > limits.max_values:
+        raise BvhError(source, ln, f"'Frames: {nframes}' x {width} values per frame is more "
+                                   f"than {limits.max_values} values (the limit max_values)")
     ln, raw = _next_nonblank(lines, ln)
     if raw is None:
         raise BvhError(source, ln, "unexpected end of file: expected 'Frame Time: <seconds>'")
@@ -313,51 +343,11 @@ def parse_bvh(text: str | Iterable[str], source: str = "<string>") -> BvhClip:
     if not (math.isfinite(frame_time) and frame_time > 0):
         raise BvhError(source, ln, f"expected a positive number of seconds after 'Frame Time:', "
                                    f"got {ft_text!r}")
-    last = ln
-
-    rows: list[list[str]] = []
-    row_lines: list[int] = []
     if ncol == 0:
-        nframes_read = nframes
+        values = np.zeros((nframes, 0))
     else:
-        for ln, raw in lines:
-            last = ln
-            toks = raw.split()
-            if not toks:
-                continue
-            if len(rows) == nframes:
-                raise BvhError(source, ln, f"more frame lines than 'Frames: {nframes}' "
-                                           f"(line {frames_line}) says")
-            if len(toks) != ncol:
-                raise BvhError(source, ln, f"expected {ncol} values on motion line, "
-                                           f"got {len(toks)}")
-            if not raw.isascii() or "_" in raw:
-                bad = _bad_number_line(toks)
-                if bad is not None:
-                    raise BvhError(source, ln, f"expected a number, got {bad!r}")
-            rows.append(toks)
-            row_lines.append(ln)
-        nframes_read = len(rows)
-    if nframes_read < nframes:
-        raise BvhError(source, last, f"unexpected end of file after {nframes_read} of "
-                                     f"{nframes} frames ('Frames: {nframes}' on line "
-                                     f"{frames_line}); file truncated?")
-    flat = [t for r in rows for t in r]
-    try:
-        values = np.array(flat, dtype=np.float64).reshape(nframes, ncol)
-    except ValueError:
-        for r, ln in zip(rows, row_lines, strict=True):
-            bad = _bad_number_line(r)
-            if bad is not None:
-                raise BvhError(source, ln, f"expected a number, got {bad!r}") from None
-        raise
-    finite = np.isfinite(values)
-    if not finite.all():
-        f, c = (int(x) for x in np.argwhere(~finite)[0])
-        jc = int(np.searchsorted(np.cumsum([len(ch) for ch in chans]), c, side="right"))
-        col = c - sum(len(ch) for ch in chans[:jc])
-        raise BvhError(source, row_lines[f], f"expected a finite number, got {rows[f][c]!r} "
-                                             f"({names[jc]} {chans[jc][col]})")
+        values = _motion_rows(lines, ln, source, nframes, frames_line, chans, names, width,
+                              limits)
     return BvhClip(
         names=tuple(names),
         parents=np.array([j.parent for j in joints], dtype=np.int32),
@@ -367,10 +357,84 @@ def parse_bvh(text: str | Iterable[str], source: str = "<string>") -> BvhClip:
         frame_time_text=ft_text, source=source)
 
 
-def read_bvh(path: str | os.PathLike[str]) -> BvhClip:
+def _motion_rows(lines: Iterator[tuple[int, str]], last: int, source: str, nframes: int,
+                 frames_line: int, chans: list[tuple[str, ...]], names: list[str],
+                 width: int, limits: BvhLimits) -> np.ndarray:
+    """The ``(F, C)`` motion values; ``F`` is ``nframes`` plus complete frame lines beyond
+    it (a warning). Rows are parsed one by one into a table allocated from the (checked)
+    count, so memory is 8 bytes per value."""
+    ncol = sum(len(c) for c in chans)
+    values = np.empty((nframes, ncol))
+    extra: list[np.ndarray] = []
+    extra_first = 0
+    torn: int | None = None   # line number of an incomplete line beyond the count
+    raw_torn = ""
+    n = 0
+    for ln, raw in lines:
+        last = ln
+        toks = raw.split()
+        if not toks:
+            continue
+        if torn is not None:
+            raise BvhError(source, torn, f"expected {ncol} values on motion line, "
+                                         f"got {len(raw_torn.split())}")
+        beyond = n >= nframes
+        if len(toks) != ncol:
+            if beyond and len(toks) < ncol and _bad_number_line(toks) is None:
+                torn, raw_torn = ln, raw   # fine if it is the last line (a cut write)
+                continue
+            if beyond and n == nframes and not extra:
+                raise BvhError(source, ln, f"more frame lines than 'Frames: {nframes}' "
+                                           f"(line {frames_line}) says")
+            raise BvhError(source, ln, f"expected {ncol} values on motion line, "
+                                       f"got {len(toks)}")
+        if not raw.isascii() or "_" in raw:
+            bad = _bad_number_line(toks)
+            if bad is not None:
+                raise BvhError(source, ln, f"expected a number, got {bad!r}")
+        try:
+            row = np.array(toks, dtype=np.float64)
+        except ValueError:
+            raise BvhError(source, ln, f"expected a number, got "
+                                       f"{_bad_number_line(toks)!r}") from None
+        finite = np.isfinite(row)
+        if not finite.all():
+            c = int(np.argmin(finite))
+            jc = int(np.searchsorted(np.cumsum([len(ch) for ch in chans]), c, side="right"))
+            col = c - sum(len(ch) for ch in chans[:jc])
+            raise BvhError(source, ln, f"expected a finite number, got {toks[c]!r} "
+                                       f"({names[jc]} {chans[jc][col]})")
+        if beyond:
+            if not extra:
+                extra_first = ln
+            if (n + 1) > limits.max_frames or (n + 1) * width > limits.max_values:
+                raise BvhError(source, ln, f"frame lines beyond 'Frames: {nframes}' exceed "
+                                           "the limits max_frames / max_values")
+            extra.append(row)
+        else:
+            values[n] = row
+        n += 1
+    if n < nframes:
+        raise BvhError(source, last, f"unexpected end of file after {n} of "
+                                     f"{nframes} frames ('Frames: {nframes}' on line "
+                                     f"{frames_line}); file truncated?")
+    if extra:
+        warnings.warn(f"{source}:{extra_first}: {len(extra)} complete frame line(s) beyond "
+                      f"'Frames: {nframes}' (line {frames_line}) read as frames (a recording "
+                      "cut before its count was updated?)", BvhWarning, stacklevel=3)
+        values = np.concatenate([values, np.array(extra)])
+    if torn is not None:
+        warnings.warn(f"{source}:{torn}: incomplete last frame line beyond 'Frames: "
+                      f"{nframes}' dropped (a recording cut mid-line?)", BvhWarning,
+                      stacklevel=3)
+    return values
+
+
+def read_bvh(path: str | os.PathLike[str], limits: BvhLimits = DEFAULT_LIMITS) -> BvhClip:
     """Parse the BVH file at ``path`` (UTF-8, undecodable bytes replaced).
 
-    The clip's ``source`` (and every error message) uses the file's base name.
+    The clip's ``source`` (and every error message) uses the file's base name; ``limits``
+    as for :func:`parse_bvh`.
     """
     with open(path, encoding="utf-8", errors="replace") as fh:
-        return parse_bvh(fh, source=os.path.basename(os.fspath(path)))
+        return parse_bvh(fh, source=os.path.basename(os.fspath(path)), limits=limits)

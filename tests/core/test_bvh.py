@@ -574,7 +574,7 @@ BAD = [
     ("missing-offset", _edit(L8=None), 9, "joint 'Chest' (line 6) has no OFFSET"),
     ("missing-channels", _edit(L9=None), 9, "joint 'Chest' (line 6) has no CHANNELS"),
     ("bad-offset", _edit(L8="\t\tOFFSET 0 x 0"), 8, "OFFSET followed by 3 finite numbers"),
-    ("more-frames-than-declared", _edit(L20="1 2 3 4 5 6 7 8 10\n1 2 3 4 5 6 7 8 11"), 21,
+    ("text-after-frames", _edit(L20="1 2 3 4 5 6 7 8 10\nend of take"), 21,
      "more frame lines than 'Frames: 2'"),
     ("duplicate-name", _edit(L6="\tJOINT Hips"), 6, "joint name 'Hips' appears twice"),
     ("not-bvh", "hello\n", 1, "expected HIERARCHY"),
