@@ -38,8 +38,9 @@ from .config import (
     VmcOutputConfig,
     is_loopback,
 )
-from .errors import ConfigError
+from .errors import ConfigError, UserError
 from .httpd import HttpRoutes
+from .ingest._bounds import FrameBounds
 from .ingest.adapters import BvhReplaySource, Decoder, SerialSource, UdpSource
 from .ingest.axis import AxisBinaryDecoder, AxisStringDecoder
 from .ingest.bvhlines import BvhLinesDecoder
@@ -52,6 +53,10 @@ from .protocol import avatar_info, encode_hello, performer_info
 from .tasks import cancel_and_wait
 
 log = logging.getLogger("egonorm.app")
+
+#: Seconds :meth:`App.stop` gives clients to complete the closing handshake before their
+#: connections are aborted (a client that stopped reading never completes it).
+CLOSE_GRACE_S = 0.4
 
 Clock = Callable[[], float]
 Sleep = Callable[[float], Awaitable[object]]
@@ -108,8 +113,21 @@ class App:
                                  if config.path is not None else None)
 
     # ------------------------------------------------------------------ building
+    def _where(self, key: str) -> str:
+        return f"{self.config.path or '<config>'}: {key}"
+
+    def _key(self, p: PerformerConfig, key: str) -> str:
+        return self._where(f"performers[{self.config.performers.index(p)}].{key}")
+
+    def _read_bvh(self, path: Path, key: str) -> BvhClip:
+        """A BVH file the configuration names (``key``), within the configured limits."""
+        try:
+            return read_bvh(path, self.config.server.bvh_limits)
+        except OSError as e:
+            raise UserError(f"{key}: cannot read {path}: {e.strerror or e}") from None
+
     def _load_performer(self, p: PerformerConfig) -> Character:
-        clip = read_bvh(p.skeleton)
+        clip = self._read_bvh(p.skeleton, self._key(p, "skeleton"))
         self._clips[p.name] = clip
         base = performer_from_clip(clip, p.units, p.calibration_frame, name=p.name)
         self._base[p.name] = base
@@ -166,13 +184,18 @@ class App:
         self.hub.set_hello(encode_hello(avatars, performers, self.clock()), streams, resend)
 
     def _outputs(self) -> None:
-        for o in self.config.outputs:
+        for i, o in enumerate(self.config.outputs):
             a = next(x for x in self.config.avatars if x.name == o.avatar)
             ch = self._avatars[a.name]
             if isinstance(o, BvhOutputConfig):
                 clip = self._clips[a.performer]
-                self.recorders.append(BvhRecorder(a.name, ch, o.path, clip.frame_time,
-                                                  clip.frame_time_text))
+                try:
+                    rec = BvhRecorder(a.name, ch, o.path, clip.frame_time,
+                                      clip.frame_time_text)
+                except OSError as e:
+                    raise UserError(f"{self._where(f'outputs[{i}].path')}: cannot create "
+                                    f"{o.path}: {e.strerror or e}") from None
+                self.recorders.append(rec)
             elif isinstance(o, VmcOutputConfig):
                 self.vmc.append(VmcSender(a.name, ch, o.host, o.port, self.metrics,
                                           self.clock))
@@ -200,6 +223,7 @@ class App:
 
     async def _start_sources(self, pipeline: Pipeline) -> None:
         stale = self.config.server.stale_after_s
+        bounds = FrameBounds(self.config.server.max_position_m)
         for p in self.config.performers:
             name = p.name
 
@@ -218,18 +242,25 @@ class App:
                 src = UdpSource(self._decoder(p, s.format, False), on_frame=on_frame,
                                 host=s.host, port=s.port, clock=self.clock, performer=name,
                                 stale_after=stale, name=f"udp:{name}")
-                self.source_addresses[name] = await src.start()
+                src.bounds = bounds
+                try:
+                    self.source_addresses[name] = await src.start()
+                except OSError as e:
+                    raise UserError(f"{self._key(p, 'source')}: cannot listen on udp "
+                                    f"{s.host}:{s.port}: {e.strerror or e}") from None
             elif isinstance(s, SerialSourceConfig):
                 src = SerialSource(self._decoder(p, s.format, True), s.device,
                                    on_frame=on_frame, baudrate=s.baud, clock=self.clock,
                                    performer=name, stale_after=stale)
                 src.start(asyncio.get_running_loop())
+            src.bounds = bounds
             self.sources[name] = src
             self.metrics.source_stale.set_function(_stale_reader(src), name)
         self.metrics.collectors.append(self._collect)
 
     def _replay_motion(self, p: PerformerConfig, s: ReplaySourceConfig) -> Motion:
-        clip = self._clips[p.name] if s.file == p.skeleton else read_bvh(s.file)
+        clip = (self._clips[p.name] if s.file == p.skeleton
+                else self._read_bvh(s.file, self._key(p, "source.file")))
         motion, _, _ = clip_to_motion(clip, p.units)
         if motion.skeleton.names != self._base[p.name].skeleton.names:
             raise ConfigError(f"performer {p.name}: the replayed file {s.file} has other "
@@ -255,20 +286,30 @@ class App:
         self._hello({rt.name: rt.character for rt in runtimes})
         self._outputs()
         self.pipeline.sinks = [self.hub.publish, *self.recorders, *self.vmc]
+        self.hub.max_clients = srv.max_clients
         self.pipeline.frame_done = [self.hub.flush]
         self.hub.flush_each_frame = True
         loopback_only = srv.token is None
-        if loopback_only and self.config.path is not None:
-            path = calib.token_path(self.config.path)
-            if calib.write_token_file(path, self.control_token):
-                self.token_file = path
         self.routes = HttpRoutes(web_root=srv.web_root, metrics=self.metrics,
                                  health=self.health, control=self.calibrate, host=srv.host,
                                  ws_token=srv.token, control_token=self.control_token,
                                  control_loopback_only=loopback_only,
-                                 allowed_origins=srv.allowed_origins)
-        self.server = await start_server(self.hub, srv.host, srv.port, srv.max_message_bytes,
-                                         self.routes.process_request)
+                                 allowed_origins=srv.allowed_origins,
+                                 allowed_hosts=srv.allowed_hosts,
+                                 max_clients=srv.max_clients,
+                                 clients=lambda: len(self.hub.clients))
+        try:
+            self.server = await start_server(self.hub, srv.host, srv.port,
+                                             srv.max_message_bytes, self.routes.process_request)
+        except OSError as e:
+            raise UserError(f"cannot listen on {srv.host}:{srv.port} (WebSocket and HTTP, "
+                            f"server.port): {e.strerror or e}") from None
+        # only a server that is listening writes the token file (a second server on the
+        # same configuration that cannot bind leaves the first one's token alone)
+        if loopback_only and self.config.path is not None:
+            path = calib.token_path(self.config.path)
+            if calib.write_token_file(path, self.control_token):
+                self.token_file = path
         self.port = int(next(iter(self.server.sockets)).getsockname()[1])
         self.routes.set_port(self.port)
         self.pipeline.start()
@@ -298,12 +339,33 @@ class App:
         for v in self.vmc:
             v.close()
         if self.server is not None:
-            self.server.close()
-            await self.server.wait_closed()
+            await self._close_server(self.server)
             self.server = None
         if self.token_file is not None:
-            self.token_file.unlink(missing_ok=True)
+            # a process removes only what it created: the file may hold another run's token
+            if calib.read_token_file(self.token_file) == self.control_token:
+                self.token_file.unlink(missing_ok=True)
             self.token_file = None
+
+    async def _close_server(self, server: Server) -> None:
+        """Close every connection: a closing handshake for :data:`CLOSE_GRACE_S`, then the
+        remaining connections (clients that stopped reading, or whose process no longer
+        runs its loop) are aborted, so shutdown never waits on a client."""
+        server.close()
+        try:
+            await asyncio.wait_for(asyncio.shield(server.wait_closed()), CLOSE_GRACE_S)
+            return
+        except TimeoutError:
+            pass
+        stuck = list(server.all_connections)
+        for conn in stuck:
+            conn.transport.abort()
+        log.info("aborted %d connection(s) that did not close in %.1f s", len(stuck),
+                 CLOSE_GRACE_S)
+        try:
+            await asyncio.wait_for(server.wait_closed(), CLOSE_GRACE_S)
+        except TimeoutError:
+            log.warning("server connections still open after the shutdown grace period")
 
     # ------------------------------------------------------------------ control
     def _recalibrate(self, performer: str, cal: calib.CalibrationFrame

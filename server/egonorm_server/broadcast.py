@@ -217,6 +217,9 @@ class Hub:
         self.flush_each_frame = False
         self.hello = b""
         self.streams: frozenset[str] = frozenset()
+        #: clients served at once; the HTTP check refuses beyond it with 503, and a
+        #: handshake that raced past that check is closed here (1013, try again later)
+        self.max_clients = 64
         self._ids = itertools.count(1)
 
     def set_hello(self, hello: bytes, streams: Iterable[str], resend: bool = False) -> None:
@@ -252,6 +255,10 @@ class Hub:
     async def handler(self, ws: ServerConnection) -> None:
         """The websockets connection handler (after the HTTP checks of ``process_request``)."""
         remote = ws.remote_address
+        if len(self.clients) >= self.max_clients:
+            self.metrics.refused.inc("max_clients")
+            await ws.close(1013, "server full (max_clients)")
+            return
         session = ClientSession(next(self._ids), f"{remote[0]}:{remote[1]}" if remote else "?",
                                 self.metrics, self.clock)
         session.connection = ws

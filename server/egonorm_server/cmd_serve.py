@@ -12,12 +12,14 @@ import argparse
 import asyncio
 import logging
 import os
+import resource
 import signal
 import sys
 from pathlib import Path
 
 from egonorm_core.character import CharacterError
 
+from . import lograte
 from .app import App
 from .characters import CharacterFileError
 from .config import Config, default_config_path, load_config
@@ -52,16 +54,14 @@ def resolve(args: argparse.Namespace) -> Config:
 async def serve(cfg: Config) -> int:
     """Run until SIGINT/SIGTERM; returns the exit status."""
     loop = asyncio.get_running_loop()
+    loop.set_exception_handler(lograte.loop_exception_handler())
     stop = asyncio.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)
     app = App(cfg)
     try:
         try:
-            await app.start()
-        except OSError as e:
-            raise UserError(f"cannot listen on {cfg.server.host}:{cfg.server.port}: "
-                            f"{e.strerror or e}") from None
+            await app.start()  # a file or port it cannot use is a UserError naming it
         except (CharacterFileError, CharacterError) as e:
             raise UserError(str(e)) from None
         print(f"egonorm: viewer at {app.url}", flush=True)
@@ -81,10 +81,23 @@ async def serve(cfg: Config) -> int:
     return 0
 
 
+def raise_fd_limit() -> None:
+    """Raise the soft limit of open files to the hard limit (each client is a descriptor)."""
+    try:
+        soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+        if hard == resource.RLIM_INFINITY or hard > soft:
+            resource.setrlimit(resource.RLIMIT_NOFILE, (min(hard, 1 << 20), hard))
+    except (OSError, ValueError):
+        pass
+
+
 def run(args: argparse.Namespace) -> int:
     """Start the server in the foreground."""
     cfg = resolve(args)
-    logging.basicConfig(level=getattr(logging, args.log_level.upper()), stream=sys.stderr,
-                        format="%(asctime)s %(name)s %(levelname)s: %(message)s")
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("%(asctime)s %(name)s %(levelname)s: %(message)s"))
+    lograte.install(handler)
+    logging.basicConfig(level=getattr(logging, args.log_level.upper()), handlers=[handler])
+    raise_fd_limit()
     logging.getLogger("websockets").setLevel(logging.WARNING)
     return asyncio.run(serve(cfg))

@@ -30,10 +30,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from egonorm_core.bvh_limits import DEFAULT_LIMITS, BvhLimits
 from egonorm_core.methods import DEFAULT_METHOD, METHODS, MethodSettings
 
 from .config_reader import REQUIRED as _REQUIRED
 from .config_reader import Reader as _Reader
+from .config_settings import method_settings, settings_reader
 from .errors import ConfigError
 from .paths import project_root
 
@@ -48,6 +50,8 @@ UDP_FORMATS: tuple[str, ...] = ("native", "axis-bin", "axis-str", "vmc")
 SERIAL_FORMATS: tuple[str, ...] = ("bvhlines", "axis-str", "axis-bin")
 RETARGET_PLACES: tuple[str, ...] = ("auto", "loop", "thread")
 VMC_DEFAULT_PORT = 39539
+#: Replay speed factors accepted.
+MIN_REPLAY_RATE, MAX_REPLAY_RATE = 0.01, 100.0
 
 
 def repo_root() -> Path:
@@ -86,6 +90,13 @@ class ServerConfig:
         max_datagram_bytes: largest UDP datagram decoded (bigger: dropped and counted).
         max_line_bytes: longest serial/text line decoded.
         stale_after_s: a source with no frame for this long is reported stale [s].
+        max_clients: WebSocket clients served at once; more are refused (HTTP 503).
+        max_position_m: frames with a position coordinate beyond this are dropped [m].
+        allowed_hosts: host names accepted in the ``Host`` header on a loopback bind
+            besides ``localhost``, loopback IP literals and the bind host.
+        max_bvh_frames, max_bvh_joints, max_bvh_values: limits of the BVH files the server
+            reads (performer skeletons, replayed files); see
+            :class:`egonorm_core.bvh_limits.BvhLimits`.
         retarget_place: where retargeting runs: ``"auto"`` (measured at warm-up), ``"loop"``
             or ``"thread"`` (see :mod:`egonorm_server.pipeline`).
         web_root: directory of the browser viewer (default ``clients/web`` of the checkout).
@@ -99,15 +110,28 @@ class ServerConfig:
     max_datagram_bytes: int = 65507
     max_line_bytes: int = 65536
     stale_after_s: float = 1.0
+    max_clients: int = 64
+    max_position_m: float = 1000.0
+    allowed_hosts: tuple[str, ...] = ()
+    max_bvh_frames: int = 10_000_000
+    max_bvh_joints: int = 4096
+    max_bvh_values: int = 50_000_000
     retarget_place: str = "auto"
     web_root: Path = field(default_factory=lambda: repo_root() / "clients" / "web")
+
+    @property
+    def bvh_limits(self) -> BvhLimits:
+        """The limits of the BVH files the server reads (depth: the core's default)."""
+        return BvhLimits(self.max_bvh_joints, DEFAULT_LIMITS.max_depth, self.max_bvh_frames,
+                         self.max_bvh_values)
 
 
 @dataclass(frozen=True, slots=True)
 class ReplaySourceConfig:
     """``source = {type = "replay", file, rate, loop}``: replay a BVH clip in real time.
 
-    ``rate`` is a speed factor (1.0 = the clip's own frame rate, 2.0 twice as fast).
+    ``rate`` is a speed factor (1.0 = the clip's own frame rate, 2.0 twice as fast),
+    :data:`MIN_REPLAY_RATE` to :data:`MAX_REPLAY_RATE`.
     """
 
     file: Path
@@ -282,6 +306,9 @@ def _server(r: _Reader, base_dir: Path, env: Mapping[str, str]) -> ServerConfig:
     if not isinstance(origins, list) or not all(isinstance(o, str) and o for o in origins):
         raise r.fail("allowed_origins", "an array of origin strings like "
                      "'http://host:8765'", origins)
+    hosts = r.get("allowed_hosts", [])
+    if not isinstance(hosts, list) or not all(isinstance(h, str) and h for h in hosts):
+        raise r.fail("allowed_hosts", "an array of host names like 'studio.local'", hosts)
     srv = ServerConfig(
         host=r.string("host", d.host),
         port=r.integer("port", d.port, 0, 65535),
@@ -290,7 +317,13 @@ def _server(r: _Reader, base_dir: Path, env: Mapping[str, str]) -> ServerConfig:
         max_message_bytes=r.integer("max_message_bytes", d.max_message_bytes, 256, 2**26),
         max_datagram_bytes=r.integer("max_datagram_bytes", d.max_datagram_bytes, 64, 65507),
         max_line_bytes=r.integer("max_line_bytes", d.max_line_bytes, 64, 2**24),
-        stale_after_s=r.number("stale_after_s", d.stale_after_s),
+        stale_after_s=r.number("stale_after_s", d.stale_after_s, hi=3600.0),
+        max_clients=r.integer("max_clients", d.max_clients, 1, 100_000),
+        max_position_m=r.number("max_position_m", d.max_position_m, hi=1e6),
+        allowed_hosts=tuple(h.lower() for h in hosts),
+        max_bvh_frames=r.integer("max_bvh_frames", d.max_bvh_frames, 1, 10**9),
+        max_bvh_joints=r.integer("max_bvh_joints", d.max_bvh_joints, 1, 10**6),
+        max_bvh_values=r.integer("max_bvh_values", d.max_bvh_values, 1, 10**10),
         retarget_place=r.string("retarget_place", d.retarget_place, RETARGET_PLACES),
         web_root=r.path("web_root", base_dir, resolve_path, d.web_root),
     )
@@ -301,7 +334,8 @@ def _source(r: _Reader, base_dir: Path) -> SourceConfig:
     kind = r.get("type")
     if kind == "replay":
         r = _Reader(r.where, r.table, r.keypath, ("type", "file", "rate", "loop"))
-        return ReplaySourceConfig(r.path("file", base_dir, resolve_path), r.number("rate", 1.0),
+        return ReplaySourceConfig(r.path("file", base_dir, resolve_path),
+                                  r.number("rate", 1.0, lo=MIN_REPLAY_RATE, hi=MAX_REPLAY_RATE),
                                   r.boolean("loop", True))
     if kind == "udp":
         r = _Reader(r.where, r.table, r.keypath, ("type", "host", "port", "format"))
@@ -325,13 +359,16 @@ def _performer(r: _Reader, base_dir: Path) -> PerformerConfig:
     default_skel = src.file if isinstance(src, ReplaySourceConfig) else (implied or _REQUIRED)
     skeleton = r.path("skeleton", base_dir, resolve_path, default_skel)
     cf = r.get("calibration_frame", "auto")
-    if isinstance(cf, bool) or not ((isinstance(cf, int) and cf >= 0) or cf in ("auto", "rest")):
-        raise r.fail("calibration_frame", "a frame index >= 0, 'auto' or 'rest'", cf)
+    if isinstance(cf, bool) or not ((isinstance(cf, int) and 0 <= cf < 2**31)
+                                    or cf in ("auto", "rest")):
+        raise r.fail("calibration_frame", "a frame index in 0..2147483647, 'auto' or 'rest'",
+                     cf)
     units = r.get("units", "auto")
     if isinstance(units, bool) or not isinstance(units, str | int | float) or (
             isinstance(units, str) and units not in ("auto", "m", "cm", "mm", "inch")) or (
-            not isinstance(units, str) and not (math.isfinite(units) and units > 0)):
-        raise r.fail("units", "'auto', 'm', 'cm', 'mm', 'inch' or metres per file unit", units)
+            not isinstance(units, str) and not (math.isfinite(units) and 1e-6 <= units <= 1e3)):
+        raise r.fail("units", "'auto', 'm', 'cm', 'mm', 'inch' or metres per file unit in "
+                     "[1e-06, 1000]", units)
     return PerformerConfig(name, skeleton, cf, units if isinstance(units, str) else float(units),
                            src)
 
@@ -361,10 +398,7 @@ def _avatar(r: _Reader, base_dir: Path, performers: list[str]) -> AvatarConfig:
     raw = r.get("settings", {})
     if not isinstance(raw, dict):
         raise r.fail("settings", "a table of method settings", raw)
-    try:
-        settings = MethodSettings.from_mapping(raw)
-    except (TypeError, ValueError) as e:
-        raise r.fail("settings", f"valid method settings ({e})") from None
+    settings = method_settings(settings_reader(r.where, r._key("settings"), raw))
     return AvatarConfig(name, spec, method, performer, settings)
 
 
@@ -448,5 +482,11 @@ def load_config(path: str | os.PathLike[str], env: Mapping[str, str] | None = No
         raise ConfigError(f"{path}: is a directory, expected a TOML file") from None
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{path}: invalid TOML: {e}") from None
+    except UnicodeDecodeError as e:
+        raise ConfigError(f"{path}: expected UTF-8 text (TOML), got byte "
+                          f"0x{e.object[e.start]:02x} at offset {e.start}") from None
+    except OSError as e:
+        raise ConfigError(f"{path}: cannot read the configuration: "
+                          f"{e.strerror or e}") from None
     cfg = parse_config(doc, str(p), p.parent, env)
     return dataclasses.replace(cfg, path=p)

@@ -18,6 +18,17 @@ from .errors import ConfigError
 REQUIRED = object()
 
 
+def number_range(positive: bool, lo: float, hi: float) -> str:
+    """The text of an allowed range of :meth:`Reader.number` (``a number in (0, 100]``)."""
+    if positive and lo <= 0:
+        return "a positive number" if math.isinf(hi) else f"a number in (0, {hi:g}]"
+    if math.isinf(lo) and math.isinf(hi):
+        return "a finite number"
+    if math.isinf(hi):
+        return f"a number >= {lo:g}"
+    return f"a number in [{lo:g}, {hi:g}]"
+
+
 class Reader:
     """Typed access to one TOML table with errors naming file, key path and expectation."""
 
@@ -60,11 +71,13 @@ class Reader:
             raise self.fail(key, f"an integer in {lo}..{hi}", v)
         return v
 
-    def number(self, key: str, default: Any = REQUIRED, positive: bool = True) -> float:
+    def number(self, key: str, default: Any = REQUIRED, positive: bool = True,
+               lo: float = -math.inf, hi: float = math.inf) -> float:
+        """A finite number (an integer is accepted), > 0 when ``positive``, in ``lo..hi``."""
         v = self.get(key, default)
         ok = not isinstance(v, bool) and isinstance(v, int | float) and math.isfinite(v)
-        if not ok or (positive and v <= 0):
-            raise self.fail(key, "a positive number" if positive else "a number", v)
+        if not ok or (positive and v <= 0) or not lo <= v <= hi:
+            raise self.fail(key, number_range(positive, lo, hi), v)
         return float(v)
 
     def boolean(self, key: str, default: Any = REQUIRED) -> bool:

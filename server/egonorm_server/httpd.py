@@ -14,9 +14,16 @@ Routes:
   ``/node_modules/three/...`` is served from ``web_root/node_modules/three`` so the viewer
   works offline; other ``node_modules`` paths, dot-files, ``..``, NUL, backslashes and
   symlinks leaving ``web_root`` are refused (404).
-- A WebSocket upgrade on ``/`` or ``/ws``: checked here, then handed to the hub.
+- A WebSocket upgrade on ``/`` or ``/ws``: checked here, then handed to the hub; beyond
+  ``max_clients`` connected clients it is refused with 503 (``Retry-After``).
 
 Access rules:
+
+- Host (DNS rebinding): on a loopback bind, ``/healthz``, ``/metrics``, the control request
+  and the WebSocket need a ``Host`` header naming this server: ``localhost``, a loopback
+  IP literal (``127.0.0.1``, ``[::1]``), the bind host or one of ``allowed_hosts`` (any
+  port); a page of another site whose name was rebound to 127.0.0.1 sends its own name
+  and is refused (403). A request without ``Host`` (not a browser) passes.
 
 - Origin: a handshake without ``Origin`` (a non-browser client) passes; otherwise the
   Origin must be in ``allowed_origins`` or be the server's own address
@@ -101,6 +108,17 @@ def resolve_static(root: Path, url_path: str) -> Path | None:
     return real if real.is_file() else None
 
 
+def host_name(host: str) -> str:
+    """The name of a ``Host`` header value, lower case, without port, brackets or a final
+    dot (``[::1]:8765`` -> ``::1``)."""
+    h = host.strip().lower()
+    if h.startswith("["):
+        h = h[1:h.find("]")] if "]" in h else h[1:]
+    elif h.count(":") == 1:
+        h = h.split(":", 1)[0]
+    return h.rstrip(".")
+
+
 def bearer(headers: Headers) -> str | None:
     """The token of an ``Authorization: Bearer`` header."""
     auth = headers.get("Authorization")
@@ -130,12 +148,15 @@ class HttpRoutes:
         control_token: token the control endpoint needs.
         control_loopback_only: accept control requests only from loopback peers.
         allowed_origins: extra browser origins (lower case, no trailing slash).
+        allowed_hosts: extra ``Host`` names accepted on a loopback bind (lower case).
+        max_clients: WebSocket clients at most; ``clients()`` says how many are connected.
     """
 
     def __init__(self, *, web_root: Path, metrics: Metrics,
                  health: Callable[[], dict[str, Any]], control: Control, host: str,
                  ws_token: str | None, control_token: str, control_loopback_only: bool,
-                 allowed_origins: tuple[str, ...] = ()) -> None:
+                 allowed_origins: tuple[str, ...] = (), allowed_hosts: tuple[str, ...] = (),
+                 max_clients: int = 64, clients: Callable[[], int] = lambda: 0) -> None:
         self.web_root = web_root
         self.metrics = metrics
         self.health = health
@@ -145,6 +166,9 @@ class HttpRoutes:
         self.control_token = control_token
         self.control_loopback_only = control_loopback_only
         self.allowed_origins = set(allowed_origins)
+        self.allowed_hosts = {h.strip("[]").rstrip(".") for h in allowed_hosts}
+        self.max_clients = int(max_clients)
+        self.clients = clients
         self.port = 0
         self.rejected: dict[str, int] = {}
 
@@ -173,9 +197,22 @@ class HttpRoutes:
         host = request.headers.get("Host")
         return not is_loopback(self.host) and host is not None and o == f"http://{host.lower()}"
 
-    def _reject(self, why: str, status: int, text: str) -> Response:
+    def host_ok(self, request: Request) -> bool:
+        """The Host rule of the module docstring."""
+        if not is_loopback(self.host):
+            return True
+        host = request.headers.get("Host")
+        if host is None:
+            return True
+        name = host_name(host)
+        return (is_loopback(name) or name == self.host.lower().strip("[]")
+                or name in self.allowed_hosts)
+
+    def _reject(self, why: str, status: int, text: str,
+                extra: tuple[tuple[str, str], ...] = ()) -> Response:
         self.rejected[why] = self.rejected.get(why, 0) + 1
-        return response(status, text + "\n")
+        self.metrics.refused.inc(why)
+        return response(status, text + "\n", extra=extra)
 
     async def process_request(self, connection: ServerConnection, request: Request
                               ) -> Response | None:
@@ -185,6 +222,9 @@ class HttpRoutes:
         path = split.path
         query = urllib.parse.parse_qs(split.query)
         upgrade = "websocket" in request.headers.get("Upgrade", "").lower()
+        private = upgrade or path in ("/healthz", "/metrics", "/control/calibrate")
+        if private and not self.host_ok(request):
+            return self._reject("host", 403, "Host header does not name this server")
         if upgrade:
             if method != "GET" or path not in ("/", "/ws"):
                 return self._reject("path", 404, "no WebSocket endpoint here (use /ws)")
@@ -194,6 +234,10 @@ class HttpRoutes:
                 given = query.get("token", [None])[0] or bearer(request.headers)
                 if not token_ok(given, self.ws_token):
                     return self._reject("token", 401, "token required")
+            if self.clients() >= self.max_clients:
+                return self._reject("max_clients", 503, f"server full: {self.max_clients} "
+                                    "clients connected (max_clients)",
+                                    extra=(("Retry-After", "5"),))
             return None
         if path == "/control/calibrate":
             if method != "POST":
@@ -212,7 +256,7 @@ class HttpRoutes:
                                                         "charset=utf-8")
         try:
             file = resolve_static(self.web_root, request.path)
-        except UnicodeDecodeError:
+        except (UnicodeDecodeError, OSError, ValueError):  # e.g. a name too long
             file = None
         if file is None:
             return response(404, "not found\n")

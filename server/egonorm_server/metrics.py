@@ -186,6 +186,10 @@ class Metrics:
         source_stale: ``egonorm_source_stale{source}`` 1 when no frame arrived for
             ``stale_after_s``.
         clients: ``egonorm_clients`` connected WebSocket clients.
+        refused: ``egonorm_http_refused_total{reason}`` requests and WebSocket handshakes
+            refused: ``max_clients``, ``host`` (Host header not a name of this server),
+            ``origin``, ``token``, ``path``, ``metrics_token``, ``control_peer``,
+            ``control_token``.
         client_messages: ``egonorm_client_messages_total{kind}`` messages received from
             clients: ``subscribe``, ``ignored`` (another type), ``junk`` (not a msgpack map).
         stage: ``egonorm_stage_seconds{stage}``: ``decode`` (datagram received -> frame in
@@ -208,6 +212,9 @@ class Metrics:
                                   "1 when the source sent nothing for stale_after_s.",
                                   ("source",))
         self.clients = Gauge("egonorm_clients", "Connected WebSocket clients.")
+        self.refused = Counter("egonorm_http_refused_total",
+                               "HTTP requests and WebSocket handshakes refused, by reason.",
+                               ("reason",))
         self.client_messages = Counter("egonorm_client_messages_total",
                                        "Messages received from clients, by kind.", ("kind",))
         self.stage = Histogram("egonorm_stage_seconds", "Latency per pipeline stage.",
@@ -217,6 +224,7 @@ class Metrics:
         self.collectors: list[Callable[[], None]] = []
         self._all: list[_Metric] = [self.frames_in, self.frames_out, self.frames_dropped,
                                     self.decode_errors, self.source_stale, self.clients,
+                                    self.refused,
                                     self.client_messages, self.stage, self.uptime]
 
     def render(self) -> str:

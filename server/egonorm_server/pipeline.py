@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import math
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -91,6 +92,14 @@ class StreamPose:
     translations: NDArray[np.float64]
     world_rotations: NDArray[np.float64]
     world_positions: NDArray[np.float64]
+
+
+def pose_is_finite(pose: StreamPose) -> bool:
+    """Whether every number of the pose is finite (a sum is inf/NaN if any term is, or if
+    the terms are so large that they overflow, which the ingest range check excludes)."""
+    return math.isfinite(float(pose.rotations.sum()) + float(pose.translations.sum())
+                         + float(pose.world_rotations.sum())
+                         + float(pose.world_positions.sum()))
 
 
 def performer_stream(name: str) -> str:
@@ -345,6 +354,9 @@ class Pipeline:
                 log.warning("performer %s: %s", rt.name, e)
                 continue
             m.stage.observe(self.clock() - t0, "retarget")
+            if not all(map(pose_is_finite, poses)):  # never a NaN/inf to a client or output
+                m.frames_dropped.inc("nonfinite_pose")
+                continue
             rt.last_frame, rt.last_seq = frame, seq
             for pose in poses:
                 m.frames_out.inc(pose.stream)

@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 
 from egonorm_core import quat
 from egonorm_core._jit import njit
-from egonorm_core.bvh import BvhClip, clip_to_motion, parse_bvh, read_bvh
+from egonorm_core.bvh import DEFAULT_LIMITS, BvhClip, BvhLimits, clip_to_motion, parse_bvh, read_bvh
 from egonorm_core.quat import qmul_s
 from egonorm_core.skeleton import Skeleton
 
@@ -37,8 +37,8 @@ VMC_SKELETON_FILE = SKELETON_DIR / "vmc_humanoid.bvh"
 _MOTION_RE = re.compile(r"^\s*MOTION\s*$", re.IGNORECASE | re.MULTILINE)
 
 
-def parse_bvh_header(text: str, source: str = "<header>",
-                     units: str | float = "auto") -> tuple[BvhClip, Skeleton, float]:
+def parse_bvh_header(text: str, source: str = "<header>", units: str | float = "auto",
+                     limits: BvhLimits = DEFAULT_LIMITS) -> tuple[BvhClip, Skeleton, float]:
     """Parse a BVH hierarchy (``MOTION`` and frames optional) into a skeleton.
 
     Args:
@@ -47,6 +47,7 @@ def parse_bvh_header(text: str, source: str = "<header>",
         source: name used in error messages.
         units: as for :func:`egonorm_core.bvh.clip_to_motion` (``"auto"``, ``"cm"``, a
             float of metres per file unit...).
+        limits: what the text may declare (checked before anything is allocated).
 
     Returns:
         ``(clip, skeleton, scale)``: the parsed clip (file units), the skeleton in metres
@@ -57,15 +58,15 @@ def parse_bvh_header(text: str, source: str = "<header>",
     """
     if not _MOTION_RE.search(text):
         text = text.rstrip("\n") + "\nMOTION\nFrames: 0\nFrame Time: 1\n"
-    clip = parse_bvh(text, source=source)
+    clip = parse_bvh(text, source=source, limits=limits)
     motion, scale, _ = clip_to_motion(clip, units)
     return clip, motion.skeleton, scale
 
 
-def load_bvh_skeleton(path: str | os.PathLike[str],
-                      units: str | float = "auto") -> tuple[BvhClip, Skeleton, float]:
+def load_bvh_skeleton(path: str | os.PathLike[str], units: str | float = "auto",
+                      limits: BvhLimits = DEFAULT_LIMITS) -> tuple[BvhClip, Skeleton, float]:
     """Read a BVH file (hierarchy, frames optional) as :func:`parse_bvh_header` does."""
-    clip = read_bvh(path)
+    clip = read_bvh(path, limits)
     motion, scale, _ = clip_to_motion(clip, units)
     return clip, motion.skeleton, scale
 

@@ -25,6 +25,7 @@ import serial
 from egonorm_core.skeleton import Motion
 
 from ..frames import Frame
+from ._bounds import FrameBounds
 from ._stats import IngestStats
 
 log = logging.getLogger("egonorm.ingest")
@@ -52,6 +53,8 @@ class _Source:
         self.stale_after = float(stale_after)
         self.log_interval = float(log_interval)
         self.last_frame_time: float | None = None
+        #: the physical range a frame must lie in (dropped and counted otherwise)
+        self.bounds = FrameBounds()
         self._seq: dict[str | None, int] = {}
         self._last_log = -float("inf")
 
@@ -82,6 +85,11 @@ class _Source:
 
     def _emit(self, frames: list[Frame]) -> None:
         for f in frames:
+            bad = self.bounds.check(f.rotations, f.translations)
+            if bad is not None:
+                self.stats.error(*bad)
+                self.stats.frames -= 1  # produced by the decoder, not delivered
+                continue
             try:
                 self.on_frame(f)
             except Exception:
@@ -349,6 +357,9 @@ class BvhReplaySource(_Source):
                          stale_after, log_interval)
         self.motion = motion
         self.rate = float(rate)
+        #: shortest sleep between two wake-ups [s], whatever the rate and frame time: the
+        #: loop always gets time for I/O and a stop request
+        self.min_sleep = 1e-3
         self.loop = loop
         self.sleep = sleep
         self._stopped = False
@@ -390,4 +401,4 @@ class BvhReplaySource(_Source):
                 self._emit([frame])
                 if self._stopped:
                     return
-            await self.sleep(max(0.0, base + (last + 1) * period - self.clock()))
+            await self.sleep(max(self.min_sleep, base + (last + 1) * period - self.clock()))

@@ -16,7 +16,7 @@ import msgpack
 import numpy as np
 from numpy.typing import NDArray
 
-from egonorm_core.bvh import BvhError, motion_to_clip, write_bvh
+from egonorm_core.bvh import BvhError, BvhLimits, motion_to_clip, write_bvh
 from egonorm_core.skeleton import Motion, Skeleton, SkeletonError
 
 from ..frames import Frame
@@ -26,6 +26,10 @@ from ._stats import INTERNAL, NONFINITE, OVERSIZED, UNKNOWN_PERFORMER, WRONG_COU
 PROTOCOL_VERSION = 1
 #: Largest UDP payload over IPv4.
 DEFAULT_MAX_DATAGRAM = 65507
+#: What a runtime ``skeleton`` declaration's BVH may declare: only its hierarchy is used
+#: (and its frames by ``units = "auto"``), so the counts are far below a file's.
+DECLARE_LIMITS = BvhLimits(max_joints=1024, max_depth=128, max_frames=1000,
+                           max_values=200_000)
 
 
 def _is_int(x: object) -> bool:
@@ -48,6 +52,8 @@ class NativeDecoder:
         max_performers: at most this many performers declared at runtime
             (``too_many_performers`` beyond), so a sender cannot grow memory without bound.
         declare_units: units of a ``skeleton`` message without ``"units"``.
+        declare_limits: what a ``skeleton`` message's BVH may declare (default
+            :data:`DECLARE_LIMITS`; beyond: ``bad_skeleton``, nothing allocated).
 
     Frames: ``performer``, ``seq`` and ``capture_time`` from the message (seq/t None when
     absent); rotations ``(J, 4)`` normalised, identity on End Sites; translations the
@@ -57,12 +63,14 @@ class NativeDecoder:
 
     def __init__(self, skeletons: Mapping[str, Skeleton] | None = None, *,
                  max_datagram: int = DEFAULT_MAX_DATAGRAM, allow_declare: bool = True,
-                 max_performers: int = 16, declare_units: str | float = "auto") -> None:
+                 max_performers: int = 16, declare_units: str | float = "auto",
+                 declare_limits: BvhLimits = DECLARE_LIMITS) -> None:
         self.stats = IngestStats()
         self.max_datagram = int(max_datagram)
         self.allow_declare = allow_declare
         self.max_performers = int(max_performers)
         self.declare_units = declare_units
+        self.declare_limits = declare_limits
         self._configured: dict[str, Skeleton] = dict(skeletons or {})
         self._declared: dict[str, Skeleton] = {}
         self._last_text: dict[str, tuple[str, object]] = {}  # accepted declarations
@@ -200,7 +208,7 @@ class NativeDecoder:
             return
         try:
             _, skel, _ = parse_bvh_header(text, source=f"skeleton of {performer!r}",
-                                          units=units)
+                                          units=units, limits=self.declare_limits)
         except (BvhError, SkeletonError, ValueError) as exc:
             self.stats.error("bad_skeleton", str(exc).splitlines()[0])
             return
