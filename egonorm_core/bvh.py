@@ -27,10 +27,18 @@ import numpy as np
 
 from .bvh_clip import CHANNEL_NAMES, BvhClip, BvhError
 from .bvh_limits import DEFAULT_LIMITS, MAX_CHANNELS_PER_JOINT, BvhLimits, BvhWarning
-from .bvh_motion import clip_height, clip_to_motion, motion_to_clip, resolve_units, rest_positions
+from .bvh_motion import (
+    UnitsError,
+    clip_height,
+    clip_to_motion,
+    motion_to_clip,
+    resolve_units,
+    rest_positions,
+)
 from .bvh_write import portable, write_bvh
 
-__all__ = ["BvhError", "BvhClip", "BvhLimits", "BvhWarning", "DEFAULT_LIMITS", "parse_bvh", "read_bvh", "write_bvh", "portable",
+__all__ = ["BvhError", "BvhClip", "BvhLimits", "BvhWarning", "DEFAULT_LIMITS", "UnitsError",
+           "parse_bvh", "read_bvh", "write_bvh", "portable",
            "clip_to_motion", "motion_to_clip", "clip_height", "resolve_units",
            "rest_positions", "CHANNEL_NAMES"]
 

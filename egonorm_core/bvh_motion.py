@@ -76,6 +76,10 @@ def clip_height(clip: BvhClip) -> float:
     return _height(clip, *_local_pose(clip))
 
 
+class UnitsError(ValueError):
+    """A BVH unit that is neither a known name nor a positive number of metres per unit."""
+
+
 def _resolve_units(units: str | float, height: Callable[[], float]) -> tuple[float, str]:
     if isinstance(units, str):
         units = units.strip().lower()
@@ -87,11 +91,11 @@ def _resolve_units(units: str | float, height: Callable[[], float]) -> tuple[flo
     try:
         scale = float(units)
     except (TypeError, ValueError):
-        raise ValueError(f"unknown BVH unit {units!r}: expected one of "
+        raise UnitsError(f"unknown BVH unit {units!r}: expected one of "
                          f"{', '.join(UNIT_SCALES)}, 'auto', or metres per file unit "
                          "as a number") from None
     if not (math.isfinite(scale) and scale > 0):
-        raise ValueError(f"BVH unit scale must be a positive number of metres per file "
+        raise UnitsError(f"BVH unit scale must be a positive number of metres per file "
                          f"unit, got {units!r}")
     return scale, f"scale {scale:g} m per file unit given"
 
@@ -107,7 +111,8 @@ def clip_to_motion(clip: BvhClip, units: str | float = "auto") -> tuple[Motion, 
     Args:
         clip: parsed BVH content.
         units: ``"m"``, ``"cm"``, ``"mm"``, ``"inch"``, ``"auto"``, or metres per file
-            unit as a float or numeric string (``"0.0564"``); anything else: ValueError.
+            unit as a float or numeric string (``"0.0564"``); anything else:
+            :class:`UnitsError` (a ValueError).
             ``"auto"`` passes :func:`clip_height` to
             :func:`egonorm_core.conventions.guess_unit_scale`. The rest pose alone is not
             enough: the Bandai Namco rigs point their bones along local X and only stand

@@ -9,11 +9,12 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 from collections.abc import Sequence
 
 from egonorm_core.body import BodyParamsError
-from egonorm_core.bvh import BvhError
+from egonorm_core.bvh import BvhError, UnitsError
 from egonorm_core.character import CharacterError
 from egonorm_core.humanoid import HumanoidMapError
 from egonorm_core.skeleton import SkeletonError
@@ -22,9 +23,12 @@ from .characters import CharacterFileError
 from .errors import UserError
 
 #: errors a user can fix: printed as one line, exit status 2
-USER_ERRORS = (UserError, BvhError, HumanoidMapError, SkeletonError, CharacterError,
+USER_ERRORS = (UserError, BvhError, UnitsError, HumanoidMapError, SkeletonError, CharacterError,
                CharacterFileError, BodyParamsError, FileNotFoundError, IsADirectoryError,
                PermissionError, NotADirectoryError)
+
+#: exit status when stdout's reader closed the pipe (128 + SIGPIPE, as a shell reports it)
+BROKEN_PIPE_STATUS = 141
 
 COMMANDS = ("retarget", "inspect", "characters", "serve", "send", "calibrate", "client",
             "bench", "evaluate")
@@ -62,6 +66,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"egonorm {args.command}: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        # the reader went away (``egonorm inspect x.bvh | head``): not an error worth a
+        # traceback; stdout goes to /dev/null so the interpreter's final flush is quiet
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+        return BROKEN_PIPE_STATUS
 
 
 if __name__ == "__main__":  # pragma: no cover

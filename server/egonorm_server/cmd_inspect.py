@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from collections import Counter
 
-from egonorm_core.bvh import clip_to_motion, read_bvh, resolve_units
+from egonorm_core.bvh import DEFAULT_LIMITS, BvhLimits, clip_to_motion, read_bvh, resolve_units
 from egonorm_core.humanoid import CANONICAL, HumanoidMapError, find_humanoid_map
+
+from .errors import UserError
 
 NAME = "inspect"
 HELP = "describe a BVH file: skeleton, channels, frames, units and the humanoid map found"
@@ -17,11 +20,31 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("file", metavar="FILE.bvh")
     p.add_argument("--units", default="auto", help="override the unit guess")
     p.add_argument("--joints", action="store_true", help="list every joint with its channels")
+    add_limit_arguments(p)
+
+
+def add_limit_arguments(p: argparse.ArgumentParser) -> None:
+    """``--max-frames`` and ``--max-values``: raise the BVH reading limits for a big file."""
+    d = DEFAULT_LIMITS
+    p.add_argument("--max-frames", type=int, default=d.max_frames, metavar="N",
+                   help=f"largest 'Frames:' count read (default {d.max_frames})")
+    p.add_argument("--max-values", type=int, default=d.max_values, metavar="N",
+                   help="largest frames x max(channels, joints) read (default "
+                        f"{d.max_values}; about 8-60 bytes of memory each)")
+
+
+def limits_of(args: argparse.Namespace) -> BvhLimits:
+    """The BVH limits the options ask for (a bad value is a one-line error)."""
+    try:
+        return dataclasses.replace(DEFAULT_LIMITS, max_frames=args.max_frames,
+                                   max_values=args.max_values)
+    except ValueError as e:
+        raise UserError(f"--max-frames / --max-values: {e}") from None
 
 
 def run(args: argparse.Namespace) -> int:
     """Print the description."""
-    clip = read_bvh(args.file)
+    clip = read_bvh(args.file, limits_of(args))
     n_end = int(clip.is_end.sum())
     print(f"file:      {args.file}")
     print(f"joints:    {clip.num_joints - n_end} (+{n_end} End Sites), root {clip.names[0]!r}")

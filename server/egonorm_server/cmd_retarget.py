@@ -12,6 +12,7 @@ from egonorm_core.methods import DEFAULT_METHOD, METHODS
 from egonorm_core.retarget import Retargeter
 
 from .characters import load_character, performer_from_clip
+from .cmd_inspect import add_limit_arguments, limits_of
 from .errors import UserError
 from .progress import Progress
 
@@ -35,12 +36,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="frame of SRC holding the calibration (T-)pose "
                         "(default: frame 0 when it is a T-pose, else the OFFSET pose)")
     p.add_argument("--quiet", "-q", action="store_true", help="no progress output")
+    add_limit_arguments(p)
 
 
 def run(args: argparse.Namespace) -> int:
     """Retarget and write; prints where the output went."""
     src_path = Path(args.source)
-    clip = read_bvh(src_path)
+    clip = read_bvh(src_path, limits_of(args))
     if clip.num_frames == 0:
         raise UserError(f"{src_path}: the clip has no frames")
     motion, _scale, reason = clip_to_motion(clip, args.units)

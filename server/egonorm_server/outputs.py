@@ -21,10 +21,13 @@ templates a few tens); tests check them byte for byte against python-osc.
 BVH recorder: writes the avatar in its own units, joint names and rotation orders
 (``Character.unit_scale``, ``rotation_orders``) in the portable layout of
 :func:`egonorm_core.bvh.motion_to_clip` (position channels on the root only, zero root
-OFFSET). The file is valid after every frame: the ``Frames:`` count is a fixed-width field
-rewritten in place (``pwrite``) after each frame line is written, so a recording cut by
-Ctrl-C, SIGTERM or even ``kill -9`` parses up to its last full frame. An existing file is
-never overwritten: ``take.bvh`` becomes ``take-1.bvh``, ``take-2.bvh``...
+OFFSET). The file is readable at every instant: the header is written to a hidden temporary
+file that is then linked to the take's name (so the take never exists without its header),
+each frame is one ``write`` of a whole line, and the ``Frames:`` count is a fixed-width field
+rewritten in place (``pwrite``) after each frame line. A recording cut by Ctrl-C, SIGTERM or
+``kill -9`` between a frame line and its count update has one line more than its count,
+which :func:`egonorm_core.bvh.parse_bvh` reads as a frame (with a warning). An existing file
+is never overwritten: ``take.bvh`` becomes ``take-1.bvh``, ``take-2.bvh``...
 """
 
 from __future__ import annotations
@@ -201,6 +204,37 @@ def free_path(path: Path) -> Path:
 FRAMES_WIDTH = 12
 
 
+def _create_with(path: Path, content: bytes) -> tuple[Path, int]:
+    """Create the first free name of ``path`` (see :func:`free_path`) holding ``content``
+    from its first instant: written to a hidden temporary file, then hard-linked to the
+    name (which fails rather than replace an existing file; on a file system without hard
+    links the name is created and written directly). Returns the path and an open
+    write-only descriptor of it."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+    try:
+        os.write(fd, content)
+        while True:
+            target = free_path(path)
+            try:
+                os.link(tmp, target)
+                return target, fd
+            except FileExistsError:
+                continue
+            except OSError:
+                break
+    except BaseException:
+        os.close(fd)
+        raise
+    finally:
+        os.unlink(tmp)
+    os.close(fd)
+    target = free_path(path)
+    fd = os.open(target, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+    os.write(fd, content)
+    return target, fd
+
+
 class BvhRecorder:
     """Records one avatar's poses to a BVH file that is complete after every frame.
 
@@ -224,13 +258,12 @@ class BvhRecorder:
         text = write_bvh(clip)
         header = text[:text.index("\nMOTION\n") + len("\nMOTION\n")]
         path.parent.mkdir(parents=True, exist_ok=True)
-        self.path = free_path(path)
-        self._fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
         self.frames = 0
         head = header.encode()
         self._count_at = len(head) + len("Frames: ")
-        os.write(self._fd, head + b"Frames: " + self._count_field(0) + b"\n" +
-                 f"Frame Time: {clip.frame_time_text}\n".encode())
+        self.path, self._fd = _create_with(path, head + b"Frames: " + self._count_field(0) +
+                                           b"\n" + f"Frame Time: {clip.frame_time_text}\n"
+                                           .encode())
         log.info("recording %s to %s", avatar, self.path)
 
     def _plan(self, channels: tuple[tuple[str, ...], ...], parents: NDArray[np.int32]) -> None:
