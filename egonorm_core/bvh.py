@@ -365,19 +365,23 @@ def parse_bvh(text: str | Iterable[str], source: str = "<string>",
         frame_time_text=ft_text, source=source)
 
 
+#: Rows per block of the motion table (it grows by blocks as lines arrive).
+_BLOCK_ROWS = 4096
+
+
 def _motion_rows(lines: Iterator[tuple[int, str]], last: int, source: str, nframes: int,
                  frames_line: int, chans: list[tuple[str, ...]], names: list[str],
                  width: int, limits: BvhLimits) -> np.ndarray:
     """The ``(F, C)`` motion values; ``F`` is ``nframes`` plus complete frame lines beyond
-    it (a warning). Rows are parsed one by one into a table allocated from the (checked)
-    count, so memory is 8 bytes per value."""
+    it (a warning). Rows are parsed one by one into blocks that grow with the lines read
+    (never with the declared count), so memory is 8 bytes per value actually present."""
     ncol = sum(len(c) for c in chans)
-    values = np.empty((nframes, ncol))
-    extra: list[np.ndarray] = []
+    blocks: list[np.ndarray] = []
+    block = np.empty((0, ncol))
     extra_first = 0
     torn: int | None = None   # line number of an incomplete line beyond the count
     raw_torn = ""
-    n = 0
+    n = base = 0              # rows read; rows in the finished blocks
     for ln, raw in lines:
         last = ln
         toks = raw.split()
@@ -391,7 +395,7 @@ def _motion_rows(lines: Iterator[tuple[int, str]], last: int, source: str, nfram
             if beyond and len(toks) < ncol and _bad_number_line(toks) is None:
                 torn, raw_torn = ln, raw   # fine if it is the last line (a cut write)
                 continue
-            if beyond and n == nframes and not extra:
+            if beyond and n == nframes:
                 raise BvhError(source, ln, f"more frame lines than 'Frames: {nframes}' "
                                            f"(line {frames_line}) says")
             raise BvhError(source, ln, f"expected {ncol} values on motion line, "
@@ -413,24 +417,31 @@ def _motion_rows(lines: Iterator[tuple[int, str]], last: int, source: str, nfram
             raise BvhError(source, ln, f"expected a finite number, got {toks[c]!r} "
                                        f"({names[jc]} {chans[jc][col]})")
         if beyond:
-            if not extra:
+            if n == nframes:
                 extra_first = ln
-            if (n + 1) > limits.max_frames or (n + 1) * width > limits.max_values:
+            if n + 1 > limits.max_frames or (n + 1) * width > limits.max_values:
                 raise BvhError(source, ln, f"frame lines beyond 'Frames: {nframes}' exceed "
                                            "the limits max_frames / max_values")
-            extra.append(row)
-        else:
-            values[n] = row
+        k = n - base
+        if k == len(block):
+            if len(block):
+                blocks.append(block)
+                base += len(block)
+            left = nframes - n
+            block = np.empty((min(left, _BLOCK_ROWS) if left > 0 else 16, ncol))
+            k = 0
+        block[k] = row
         n += 1
     if n < nframes:
         raise BvhError(source, last, f"unexpected end of file after {n} of "
                                      f"{nframes} frames ('Frames: {nframes}' on line "
                                      f"{frames_line}); file truncated?")
-    if extra:
-        warnings.warn(f"{source}:{extra_first}: {len(extra)} complete frame line(s) beyond "
+    blocks.append(block[:n - base])
+    values = blocks[0] if len(blocks) == 1 else np.concatenate(blocks)
+    if n > nframes:
+        warnings.warn(f"{source}:{extra_first}: {n - nframes} complete frame line(s) beyond "
                       f"'Frames: {nframes}' (line {frames_line}) read as frames (a recording "
                       "cut before its count was updated?)", BvhWarning, stacklevel=3)
-        values = np.concatenate([values, np.array(extra)])
     if torn is not None:
         warnings.warn(f"{source}:{torn}: incomplete last frame line beyond 'Frames: "
                       f"{nframes}' dropped (a recording cut mid-line?)", BvhWarning,

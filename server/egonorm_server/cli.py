@@ -63,6 +63,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except USER_ERRORS as exc:
         print(f"egonorm {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except MemoryError:
+        print(f"egonorm {args.command}: error: out of memory (a BVH file's size is checked "
+              "against --max-frames / --max-values where the command has them)",
+              file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print(f"egonorm {args.command}: interrupted", file=sys.stderr)
         return 130
