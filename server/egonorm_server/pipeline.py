@@ -38,7 +38,6 @@ from __future__ import annotations
 
 import asyncio
 import logging
-import math
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -58,6 +57,7 @@ from .tasks import cancel_and_wait
 
 log = logging.getLogger("egonorm.pipeline")
 
+_F32_MAX = float(np.finfo(np.float32).max)
 #: A sequence number this far behind the last accepted one means the sender restarted.
 SEQ_RESET_GAP = 1000
 #: Steps costing more than this per frame (all avatars of a performer) go to a thread [s]:
@@ -95,11 +95,11 @@ class StreamPose:
 
 
 def pose_is_finite(pose: StreamPose) -> bool:
-    """Whether every number of the pose is finite (a sum is inf/NaN if any term is, or if
-    the terms are so large that they overflow, which the ingest range check excludes)."""
-    return math.isfinite(float(pose.rotations.sum()) + float(pose.translations.sum())
-                         + float(pose.world_rotations.sum())
-                         + float(pose.world_positions.sum()))
+    """Whether every number of the pose is finite as the float32 clients receive (NaN
+    fails the comparison)."""
+    return all(float(np.abs(a).max(initial=0.0)) < _F32_MAX
+               for a in (pose.rotations, pose.translations, pose.world_rotations,
+                         pose.world_positions))
 
 
 def performer_stream(name: str) -> str:
