@@ -49,9 +49,14 @@ _FTIME_RE = re.compile(r"^\s*frame\s+time\s*:\s*(\S*)\s*$", re.IGNORECASE)
 
 # ----------------------------------------------------------------------------- parsing
 
-def _numbered_lines(text: str | Iterable[str]) -> Iterator[tuple[int, str]]:
-    """(1-based line number, line) pairs; a line stream's items are lines (newlines split)."""
+def _numbered_lines(text: str | Iterable[str],
+                    ends: list[bool] | None = None) -> Iterator[tuple[int, str]]:
+    """(1-based line number, line) pairs; a line stream's items are lines (newlines split).
+    ``ends[0]`` tells, once a line is yielded, whether the text so far ends in a newline
+    (the last line read is complete)."""
+    ends = ends if ends is not None else [True]
     if isinstance(text, str):
+        ends[0] = text.endswith("\n")
         pieces: Iterable[str] = text.split("\n")
         if text.endswith("\n"):
             pieces = text[:-1].split("\n")
@@ -59,7 +64,8 @@ def _numbered_lines(text: str | Iterable[str]) -> Iterator[tuple[int, str]]:
         return
     n = 0
     for item in text:
-        body = item[:-1] if item.endswith("\n") else item
+        ends[0] = item.endswith("\n")
+        body = item[:-1] if ends[0] else item
         for line in body.split("\n"):
             n += 1
             yield n, line
@@ -310,7 +316,8 @@ def parse_bvh(text: str | Iterable[str], source: str = "<string>",
     NaN or infinite value, fewer frame lines than ``Frames:`` says (truncated file), other
     text after the frames, and anything beyond ``limits``.
     """
-    lines = iter(_numbered_lines(text))
+    ends = [True]
+    lines = iter(_numbered_lines(text, ends))
     joints, last = _parse_hierarchy(lines, source, limits)
     names = _end_site_names(joints)
     seen: set[str] = set()
@@ -354,8 +361,8 @@ def parse_bvh(text: str | Iterable[str], source: str = "<string>",
     if ncol == 0:
         values = np.zeros((nframes, 0))
     else:
-        values = _motion_rows(lines, ln, source, nframes, frames_line, chans, names, width,
-                              limits)
+        values = _motion_rows(lines, ends, ln, source, nframes, frames_line, chans, names,
+                              width, limits)
     return BvhClip(
         names=tuple(names),
         parents=np.array([j.parent for j in joints], dtype=np.int32),
@@ -369,35 +376,43 @@ def parse_bvh(text: str | Iterable[str], source: str = "<string>",
 _BLOCK_ROWS = 4096
 
 
-def _motion_rows(lines: Iterator[tuple[int, str]], last: int, source: str, nframes: int,
-                 frames_line: int, chans: list[tuple[str, ...]], names: list[str],
-                 width: int, limits: BvhLimits) -> np.ndarray:
+def _motion_rows(lines: Iterator[tuple[int, str]], ends: list[bool], last: int, source: str,
+                 nframes: int, frames_line: int, chans: list[tuple[str, ...]],
+                 names: list[str], width: int, limits: BvhLimits) -> np.ndarray:
     """The ``(F, C)`` motion values; ``F`` is ``nframes`` plus complete frame lines beyond
-    it (a warning). Rows are parsed one by one into blocks that grow with the lines read
-    (never with the declared count), so memory is 8 bytes per value actually present."""
+    it (a warning). Beyond the count, a last line without its newline may be a cut write:
+    it is dropped (a warning), whether or not it looks complete. Rows are parsed one by one
+    into blocks that grow with the lines read (never with the declared count), so memory
+    is 8 bytes per value actually present."""
     ncol = sum(len(c) for c in chans)
     blocks: list[np.ndarray] = []
     block = np.empty((0, ncol))
     extra_first = 0
-    torn: int | None = None   # line number of an incomplete line beyond the count
-    raw_torn = ""
+    suspect: tuple[int, str, int] | None = None  # (line, text, row index) of a bad line
     n = base = 0              # rows read; rows in the finished blocks
+    last_row = 0              # line number of the last row read
+
+    def beyond_error(ln: int, raw: str, index: int) -> BvhError:
+        if index == nframes:
+            return BvhError(source, ln, f"more frame lines than 'Frames: {nframes}' "
+                                        f"(line {frames_line}) says")
+        toks = raw.split()
+        bad = _bad_number_line(toks)
+        return BvhError(source, ln, f"expected {ncol} values on motion line, got {len(toks)}"
+                        if len(toks) != ncol else f"expected a number, got {bad!r}")
+
     for ln, raw in lines:
         last = ln
         toks = raw.split()
         if not toks:
             continue
-        if torn is not None:
-            raise BvhError(source, torn, f"expected {ncol} values on motion line, "
-                                         f"got {len(raw_torn.split())}")
+        if suspect is not None:
+            raise beyond_error(*suspect)
         beyond = n >= nframes
+        if beyond and (len(toks) != ncol or _bad_number_line(toks) is not None):
+            suspect = (ln, raw, n)  # fine only as the last line, cut (no newline)
+            continue
         if len(toks) != ncol:
-            if beyond and len(toks) < ncol and _bad_number_line(toks) is None:
-                torn, raw_torn = ln, raw   # fine if it is the last line (a cut write)
-                continue
-            if beyond and n == nframes:
-                raise BvhError(source, ln, f"more frame lines than 'Frames: {nframes}' "
-                                           f"(line {frames_line}) says")
             raise BvhError(source, ln, f"expected {ncol} values on motion line, "
                                        f"got {len(toks)}")
         if not raw.isascii() or "_" in raw:
@@ -432,19 +447,28 @@ def _motion_rows(lines: Iterator[tuple[int, str]], last: int, source: str, nfram
             k = 0
         block[k] = row
         n += 1
+        last_row = ln
     if n < nframes:
         raise BvhError(source, last, f"unexpected end of file after {n} of "
                                      f"{nframes} frames ('Frames: {nframes}' on line "
                                      f"{frames_line}); file truncated?")
+    cut: int | None = None
+    cut_complete = not ends[0] and last == (suspect[0] if suspect else last_row)
+    if suspect is not None:
+        if not cut_complete:
+            raise beyond_error(*suspect)
+        cut = suspect[0]
+    elif n > nframes and cut_complete:
+        cut, n = last_row, n - 1   # no newline after the last line: it may be cut
     blocks.append(block[:n - base])
     values = blocks[0] if len(blocks) == 1 else np.concatenate(blocks)
     if n > nframes:
         warnings.warn(f"{source}:{extra_first}: {n - nframes} complete frame line(s) beyond "
                       f"'Frames: {nframes}' (line {frames_line}) read as frames (a recording "
                       "cut before its count was updated?)", BvhWarning, stacklevel=3)
-    if torn is not None:
-        warnings.warn(f"{source}:{torn}: incomplete last frame line beyond 'Frames: "
-                      f"{nframes}' dropped (a recording cut mid-line?)", BvhWarning,
+    if cut is not None:
+        warnings.warn(f"{source}:{cut}: last frame line beyond 'Frames: {nframes}' has no "
+                      "newline and was dropped (a recording cut mid-line?)", BvhWarning,
                       stacklevel=3)
     return values
 

@@ -10,13 +10,17 @@ non-root translations at the rest pose).
 
 The ``Frames:`` and ``Frame Time:`` values are fixed-width fields (padded with trailing
 spaces) that :meth:`flush` rewrites in place after appending the new motion lines, so an
-interrupted recording is a complete file up to its last flush. Values are written with
-9 significant digits (float32 is what the wire carries).
+interrupted recording is a complete file up to its last flush (a kill between the lines and
+the count update leaves lines beyond the count, which egonorm's parser reads with a
+warning). A new header (the first frame's layout, a re-layout) is written to a hidden
+temporary file that then replaces the take, so the take is readable at every instant.
+Values are written with 9 significant digits (float32 is what the wire carries).
 """
 
 from __future__ import annotations
 
 import io
+import os
 from pathlib import Path
 
 import numpy as np
@@ -93,21 +97,30 @@ class BvhStreamWriter:
         return head.encode()
 
     def _open(self) -> None:
-        self._fh = open(self.path, "w+b")  # kept open while recording
         self._write_header()
 
-    def _write_header(self) -> None:
-        assert self._fh is not None
-        fh = self._fh
-        fh.seek(0)
-        fh.truncate()
-        fh.write(self._header())
-        fh.write(b"Frames: ")
-        self._count_at = fh.tell()
-        fh.write(b"0".ljust(_FRAMES_WIDTH) + b"\nFrame Time: ")
-        self._ftime_at = fh.tell()
-        fh.write(self._ftime_text() + b"\n")
-        fh.flush()
+    def _write_header(self, rows: bytes = b"") -> None:
+        """Replace the take by the current header followed by ``rows`` (``frames`` lines):
+        written to a temporary file first, then renamed over the take (atomic)."""
+        tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.tmp")
+        fh = open(tmp, "w+b")  # kept open while recording (as the take, once renamed)
+        try:
+            fh.write(self._header())
+            fh.write(b"Frames: ")
+            count_at = fh.tell()
+            fh.write(str(self.frames if rows else 0).encode().ljust(_FRAMES_WIDTH)
+                     + b"\nFrame Time: ")
+            ftime_at = fh.tell()
+            fh.write(self._ftime_text() + b"\n" + rows)
+            fh.flush()
+            os.replace(tmp, self.path)
+        except BaseException:
+            fh.close()
+            tmp.unlink(missing_ok=True)
+            raise
+        if self._fh is not None:
+            self._fh.close()
+        self._fh, self._count_at, self._ftime_at = fh, count_at, ftime_at
 
     def _ftime_text(self) -> bytes:
         return f"{self.frame_time:.12g}".encode().ljust(_FTIME_WIDTH)
@@ -157,12 +170,11 @@ class BvhStreamWriter:
         self.flush()
         old = clip_to_motion(read_bvh(self.path), self.scale)[0] if self.frames else None
         self._moving = moving
-        self._write_header()
-        if old is not None:
-            assert self._fh is not None
-            lines = self._rows(old.rotations, old.translations)
-            self._fh.write(("\n".join(lines) + "\n").encode())
-            self._update_counts()
+        if old is None:
+            self._write_header()
+            return
+        lines = self._rows(old.rotations, old.translations)
+        self._write_header(("\n".join(lines) + "\n").encode())
 
     def _update_counts(self) -> None:
         assert self._fh is not None
