@@ -188,23 +188,28 @@ class HttpRoutes:
 
     def origin_ok(self, request: Request) -> bool:
         """The Origin rule of the module docstring."""
-        origin = request.headers.get("Origin")
-        if origin is None:
+        origins = request.headers.get_all("Origin")
+        if not origins:
             return True
+        if len(origins) > 1:
+            return False
+        origin = origins[0]
         o = origin.strip().rstrip("/").lower()
         if o in self.allowed_origins or o in self.own_origins():
             return True
-        host = request.headers.get("Host")
-        return not is_loopback(self.host) and host is not None and o == f"http://{host.lower()}"
+        hosts = request.headers.get_all("Host")
+        return not is_loopback(self.host) and len(hosts) == 1 and o == f"http://{hosts[0].lower()}"
 
     def host_ok(self, request: Request) -> bool:
         """The Host rule of the module docstring."""
         if not is_loopback(self.host):
             return True
-        host = request.headers.get("Host")
-        if host is None:
+        given = request.headers.get_all("Host")
+        if not given:
             return True
-        name = host_name(host)
+        if len(given) > 1:
+            return False
+        name = host_name(given[0])
         return (is_loopback(name) or name == self.host.lower().strip("[]")
                 or name in self.allowed_hosts)
 
