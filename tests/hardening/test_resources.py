@@ -142,7 +142,7 @@ def test_running_out_of_file_descriptors(tmp_path: Path) -> None:
             after += (await recv(ws, timeout=5))["type"] == "pose"
         for s in flood:
             s.close()
-        await ws.close()
+        ws.transport.abort()  # (its unread poses would make a closing handshake slow)
         return before, after
 
     try:
