@@ -17,11 +17,13 @@ Channel semantics (the ones Blender and most DCC tools use):
 
 from __future__ import annotations
 
+import itertools
 import math
 import os
 import re
 import warnings
 from collections.abc import Iterable, Iterator
+from typing import TextIO
 
 import numpy as np
 
@@ -49,26 +51,48 @@ _FTIME_RE = re.compile(r"^\s*frame\s+time\s*:\s*(\S*)\s*$", re.IGNORECASE)
 
 # ----------------------------------------------------------------------------- parsing
 
-def _numbered_lines(text: str | Iterable[str],
-                    ends: list[bool] | None = None) -> Iterator[tuple[int, str]]:
+def _numbered_lines(text: str | Iterable[str], ends: list[bool], source: str,
+                    max_chars: int) -> Iterator[tuple[int, str]]:
     """(1-based line number, line) pairs; a line stream's items are lines (newlines split).
     ``ends[0]`` tells, once a line is yielded, whether the text so far ends in a newline
-    (the last line read is complete)."""
-    ends = ends if ends is not None else [True]
+    (the last line read is complete). A line longer than ``max_chars`` is a BvhError."""
+
+    def too_long(n: int) -> BvhError:
+        return BvhError(source, n, f"line longer than {max_chars} characters (the limit "
+                                   "max_line_chars)")
+
     if isinstance(text, str):
         ends[0] = text.endswith("\n")
-        pieces: Iterable[str] = text.split("\n")
-        if text.endswith("\n"):
-            pieces = text[:-1].split("\n")
-        yield from enumerate(pieces, 1)
-        return
+        body = text[:-1] if ends[0] else text
+        start = 0
+        for n in itertools.count(1):
+            stop = body.find("\n", start)
+            line = body[start:] if stop < 0 else body[start:stop]
+            if len(line) > max_chars:
+                raise too_long(n)
+            yield n, line
+            if stop < 0:
+                return
+            start = stop + 1
     n = 0
     for item in text:
         ends[0] = item.endswith("\n")
         body = item[:-1] if ends[0] else item
         for line in body.split("\n"):
             n += 1
+            if len(line) > max_chars:
+                raise too_long(n)
             yield n, line
+
+
+def _capped_lines(fh: TextIO, max_chars: int) -> Iterator[str]:
+    """The lines of an open text file, none read beyond ``max_chars`` + 1 characters (a
+    longer line is then refused by :func:`_numbered_lines` before the rest is read)."""
+    while True:
+        line = fh.readline(max_chars + 2)
+        if not line:
+            return
+        yield line
 
 
 class _Joint:
@@ -317,7 +341,7 @@ def parse_bvh(text: str | Iterable[str], source: str = "<string>",
     text after the frames, and anything beyond ``limits``.
     """
     ends = [True]
-    lines = iter(_numbered_lines(text, ends))
+    lines = iter(_numbered_lines(text, ends, source, limits.max_line_chars))
     joints, last = _parse_hierarchy(lines, source, limits)
     names = _end_site_names(joints)
     seen: set[str] = set()
@@ -480,4 +504,5 @@ def read_bvh(path: str | os.PathLike[str], limits: BvhLimits = DEFAULT_LIMITS) -
     as for :func:`parse_bvh`.
     """
     with open(path, encoding="utf-8", errors="replace") as fh:
-        return parse_bvh(fh, source=os.path.basename(os.fspath(path)), limits=limits)
+        return parse_bvh(_capped_lines(fh, limits.max_line_chars),
+                         source=os.path.basename(os.fspath(path)), limits=limits)

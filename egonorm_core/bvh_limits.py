@@ -30,15 +30,18 @@ class BvhLimits:
         max_depth: deepest nesting of joints (the root is depth 1).
         max_frames: the largest ``Frames:`` count (and frame lines read).
         max_values: frames times ``max(channels, joints)``.
+        max_line_chars: characters of one line (a file is read line by line; a longer
+            line is refused before it is split into tokens).
     """
 
     max_joints: int = 4096
     max_depth: int = 256
     max_frames: int = 10_000_000
     max_values: int = 50_000_000
+    max_line_chars: int = 1 << 20
 
     def __post_init__(self) -> None:
-        for name in ("max_joints", "max_depth", "max_frames", "max_values"):
+        for name in ("max_joints", "max_depth", "max_frames", "max_values", "max_line_chars"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"BvhLimits.{name} must be a positive integer, got {v!r}")

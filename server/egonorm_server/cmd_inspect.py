@@ -45,6 +45,7 @@ def limits_of(args: argparse.Namespace) -> BvhLimits:
 def run(args: argparse.Namespace) -> int:
     """Print the description."""
     clip = read_bvh(args.file, limits_of(args))
+    scale, reason = resolve_units(clip, args.units)  # a bad --units fails before any output
     n_end = int(clip.is_end.sum())
     print(f"file:      {args.file}")
     print(f"joints:    {clip.num_joints - n_end} (+{n_end} End Sites), root {clip.names[0]!r}")
@@ -55,7 +56,6 @@ def run(args: argparse.Namespace) -> int:
     fps = 1.0 / clip.frame_time if clip.frame_time > 0 else float("nan")
     print(f"frames:    {clip.num_frames} at {clip.frame_time_text} s ({fps:.3f} fps), "
           f"{clip.num_frames * clip.frame_time:.2f} s")
-    scale, reason = resolve_units(clip, args.units)
     print(f"units:     {scale:g} m per unit ({reason})")
     if args.joints:
         for j, name in enumerate(clip.names):

@@ -15,7 +15,7 @@ import pytest
 from egonorm_server.cli import main
 from egonorm_server.ingest.native import DECLARE_LIMITS, NativeDecoder, encode_skeleton
 
-from egonorm_core.bvh import DEFAULT_LIMITS, BvhError, BvhLimits, parse_bvh
+from egonorm_core.bvh import DEFAULT_LIMITS, BvhError, BvhLimits, parse_bvh, read_bvh
 
 HEAD = "HIERARCHY\nROOT a\n{\nOFFSET 0 0 0\nCHANNELS %d%s\n}\nMOTION\n"
 ROT = " Xrotation Yrotation Zrotation"
@@ -151,3 +151,24 @@ def test_native_frame_arrays_must_have_the_declared_length() -> None:
                "pos": np.zeros(3, "<f4").tobytes()}
         assert dec.feed(msgpack.packb(msg)) == []
     assert dec.stats.decode_errors["wrong_count"] == 4
+
+
+def test_a_line_longer_than_the_limit_is_refused_before_it_is_read(tmp_path: Path) -> None:
+    f = tmp_path / "long.bvh"
+    with open(f, "w", encoding="utf-8") as fh:
+        fh.write(HEAD % (3, ROT) + "Frames: 1\nFrame Time: 0.01\n")
+        fh.write("0 " * (10 * 2**20) + "\n")  # a 20 MB motion line
+    tracemalloc.start()
+    try:
+        with pytest.raises(BvhError, match="line longer than 1048576 characters"):
+            read_bvh(f)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert peak < 8 * 2**20, peak  # neither the line nor its 10 M tokens were built
+    text = f.read_text(encoding="utf-8")
+    with pytest.raises(BvhError, match=r"x.bvh:10: line longer"):
+        parse_bvh(text, source="x.bvh")
+    roomy = dataclasses.replace(DEFAULT_LIMITS, max_line_chars=2 * len(text))
+    with pytest.raises(BvhError, match="expected 3 values on motion line"):
+        parse_bvh(text, limits=roomy)
