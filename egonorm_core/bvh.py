@@ -405,18 +405,43 @@ def _motion_rows(lines: Iterator[tuple[int, str]], ends: list[bool], last: int, 
                  names: list[str], width: int, limits: BvhLimits) -> np.ndarray:
     """The ``(F, C)`` motion values; ``F`` is ``nframes`` plus complete frame lines beyond
     it (a warning). Beyond the count, a last line without its newline may be a cut write:
-    it is dropped (a warning), whether or not it looks complete. Rows are parsed one by one
-    into blocks that grow with the lines read (never with the declared count), so memory
-    is 8 bytes per value actually present."""
+    it is dropped (a warning), whether or not it looks complete. Rows are converted in
+    blocks of :data:`_BLOCK_ROWS` lines as they arrive (never sized by the declared count),
+    so memory follows the lines actually present; an error names the first bad line."""
     ncol = sum(len(c) for c in chans)
     blocks: list[np.ndarray] = []
-    block = np.empty((0, ncol))
+    rows: list[list[str]] = []        # tokens of the lines not converted yet
+    row_lines: list[int] = []
     extra_first = 0
     suspect: tuple[int, str, int] | None = None  # (line, text, row index) of a bad line
-    n = base = 0              # rows read; rows in the finished blocks
+    n = 0                     # rows read
     last_row = 0              # line number of the last row read
 
+    def convert() -> None:
+        if not rows:
+            return
+        try:
+            arr = np.array([t for r in rows for t in r], dtype=np.float64).reshape(-1, ncol)
+        except ValueError:
+            for r, ln in zip(rows, row_lines, strict=True):
+                bad = _bad_number_line(r)
+                if bad is not None:
+                    raise BvhError(source, ln, f"expected a number, got {bad!r}") from None
+            raise
+        finite = np.isfinite(arr)
+        if not finite.all():
+            f, c = (int(x) for x in np.argwhere(~finite)[0])
+            jc = int(np.searchsorted(np.cumsum([len(ch) for ch in chans]), c, side="right"))
+            col = c - sum(len(ch) for ch in chans[:jc])
+            raise BvhError(source, row_lines[f], f"expected a finite number, got "
+                                                 f"{rows[f][c]!r} ({names[jc]} "
+                                                 f"{chans[jc][col]})")
+        blocks.append(arr)
+        rows.clear()
+        row_lines.clear()
+
     def beyond_error(ln: int, raw: str, index: int) -> BvhError:
+        convert()  # an earlier bad line is reported first
         if index == nframes:
             return BvhError(source, ln, f"more frame lines than 'Frames: {nframes}' "
                                         f"(line {frames_line}) says")
@@ -437,41 +462,28 @@ def _motion_rows(lines: Iterator[tuple[int, str]], ends: list[bool], last: int, 
             suspect = (ln, raw, n)  # fine only as the last line, cut (no newline)
             continue
         if len(toks) != ncol:
+            convert()
             raise BvhError(source, ln, f"expected {ncol} values on motion line, "
                                        f"got {len(toks)}")
         if not raw.isascii() or "_" in raw:
             bad = _bad_number_line(toks)
             if bad is not None:
+                convert()
                 raise BvhError(source, ln, f"expected a number, got {bad!r}")
-        try:
-            row = np.array(toks, dtype=np.float64)
-        except ValueError:
-            raise BvhError(source, ln, f"expected a number, got "
-                                       f"{_bad_number_line(toks)!r}") from None
-        finite = np.isfinite(row)
-        if not finite.all():
-            c = int(np.argmin(finite))
-            jc = int(np.searchsorted(np.cumsum([len(ch) for ch in chans]), c, side="right"))
-            col = c - sum(len(ch) for ch in chans[:jc])
-            raise BvhError(source, ln, f"expected a finite number, got {toks[c]!r} "
-                                       f"({names[jc]} {chans[jc][col]})")
         if beyond:
             if n == nframes:
                 extra_first = ln
             if n + 1 > limits.max_frames or (n + 1) * width > limits.max_values:
+                convert()
                 raise BvhError(source, ln, f"frame lines beyond 'Frames: {nframes}' exceed "
                                            "the limits max_frames / max_values")
-        k = n - base
-        if k == len(block):
-            if len(block):
-                blocks.append(block)
-                base += len(block)
-            left = nframes - n
-            block = np.empty((min(left, _BLOCK_ROWS) if left > 0 else 16, ncol))
-            k = 0
-        block[k] = row
+        rows.append(toks)
+        row_lines.append(ln)
         n += 1
         last_row = ln
+        if len(rows) == _BLOCK_ROWS:
+            convert()
+    convert()
     if n < nframes:
         raise BvhError(source, last, f"unexpected end of file after {n} of "
                                      f"{nframes} frames ('Frames: {nframes}' on line "
@@ -484,8 +496,8 @@ def _motion_rows(lines: Iterator[tuple[int, str]], ends: list[bool], last: int, 
         cut = suspect[0]
     elif n > nframes and cut_complete:
         cut, n = last_row, n - 1   # no newline after the last line: it may be cut
-    blocks.append(block[:n - base])
-    values = blocks[0] if len(blocks) == 1 else np.concatenate(blocks)
+    values = np.concatenate(blocks) if blocks else np.zeros((0, ncol))
+    values = values[:n]
     if n > nframes:
         warnings.warn(f"{source}:{extra_first}: {n - nframes} complete frame line(s) beyond "
                       f"'Frames: {nframes}' (line {frames_line}) read as frames (a recording "

@@ -37,7 +37,7 @@ class BvhLimits:
     max_joints: int = 4096
     max_depth: int = 256
     max_frames: int = 10_000_000
-    max_values: int = 50_000_000
+    max_values: int = 20_000_000
     max_line_chars: int = 1 << 20
 
     def __post_init__(self) -> None:

@@ -115,7 +115,7 @@ class ServerConfig:
     allowed_hosts: tuple[str, ...] = ()
     max_bvh_frames: int = 10_000_000
     max_bvh_joints: int = 4096
-    max_bvh_values: int = 50_000_000
+    max_bvh_values: int = 20_000_000
     retarget_place: str = "auto"
     web_root: Path = field(default_factory=lambda: repo_root() / "clients" / "web")
 

@@ -49,8 +49,8 @@ HOSTILE = [
     ("frames-5000-digits", zero_channels("9" * 5000), "the limit max_frames"),
     ("frames-times-channels", HEAD % (6, ROT + ROT.replace("rotation", "position"))
      + "Frames: 9000000\nFrame Time: 0.01\n", "the limit max_values"),
-    ("frames-declared-absent", HEAD % (3, ROT) + "Frames: 9000000\nFrame Time: 0.01\n0 0 0\n",
-     "after 1 of 9000000 frames"),
+    ("frames-declared-absent", HEAD % (3, ROT) + "Frames: 6000000\nFrame Time: 0.01\n0 0 0\n",
+     "after 1 of 6000000 frames"),
     ("channels-count-huge", HEAD % (10**30, ""), "CHANNELS count of 0..6"),
     ("channels-count-7", HEAD % (7, ROT * 3), "CHANNELS count of 0..6"),
     ("deep", chain(DEFAULT_LIMITS.max_depth + 1), "the limit max_depth"),
