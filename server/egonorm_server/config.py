@@ -13,8 +13,10 @@ clip wherever egonorm is installed.
 Security-relevant defaults: bind ``127.0.0.1``; a non-loopback bind needs a token of at least
 :data:`MIN_TOKEN_LENGTH` characters (``[server] token`` or the environment variable
 ``EGONORM_TOKEN``, which wins over the file); browser ``Origin`` headers outside
-``allowed_origins`` (plus the server's own address) are refused; message, datagram and line
-sizes are capped.
+``allowed_origins`` (plus the server's own address) are refused; on a loopback bind a ``Host``
+header that does not name the server is refused (DNS rebinding); message, datagram and line
+sizes, WebSocket clients (``max_clients``), positions (``max_position_m``) and the BVH files
+read (``max_bvh_*``) are capped; every number is checked for type, finiteness and range.
 """
 
 from __future__ import annotations
