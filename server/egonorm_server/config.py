@@ -4,7 +4,8 @@ Everything the server reads from its configuration file is decided here; every e
 :class:`~egonorm_server.errors.ConfigError` naming the file, the key path (``avatars[1].method``)
 and what was expected. Unknown keys are errors (a typo must not silently become a default).
 
-Paths (``skeleton``, ``source.file``, ``character`` when it names a file, ``outputs[].path``)
+Paths (``skeleton``, ``source.file``, ``body``, ``character`` when it names a file,
+``outputs[].path``)
 are relative to the directory of the configuration file. A value starting with ``package:``
 names a file inside an installed Python package instead, located with
 :mod:`importlib.resources`: ``package:egonorm_core/data/cmu_143_35_macarena.bvh`` is the demo
@@ -52,6 +53,7 @@ UDP_FORMATS: tuple[str, ...] = ("native", "axis-bin", "axis-str", "vmc")
 SERIAL_FORMATS: tuple[str, ...] = ("bvhlines", "axis-str", "axis-bin")
 RETARGET_PLACES: tuple[str, ...] = ("auto", "loop", "thread")
 VMC_DEFAULT_PORT = 39539
+VMC_ORIGINS: tuple[str, ...] = ("calibration", "world")
 #: Replay speed factors accepted.
 MIN_REPLAY_RATE, MAX_REPLAY_RATE = 0.01, 100.0
 
@@ -180,6 +182,8 @@ class PerformerConfig:
         units: units of ``skeleton``: ``"auto"``, ``"m"``, ``"cm"``, ``"mm"``, ``"inch"`` or
             metres per file unit.
         source: where the frames come from.
+        body: the performer's fitted body file (``egonorm calibrate-body``), None: the
+            body model derived from the skeleton.
     """
 
     name: str
@@ -187,6 +191,7 @@ class PerformerConfig:
     calibration_frame: int | str
     units: str | float
     source: SourceConfig
+    body: Path | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -203,11 +208,16 @@ class AvatarConfig:
 
 @dataclass(frozen=True, slots=True)
 class VmcOutputConfig:
-    """``{type = "vmc", avatar, host, port}``: VMC/OSC bundles over UDP."""
+    """``{type = "vmc", avatar, host, port, origin, max_datagram}``: VMC/OSC bundles over
+    UDP. ``origin = "calibration"`` (default): the sent Hips position is relative to where
+    the avatar's hips stood in the performer's calibration pose (on the floor); ``"world"``:
+    the capture volume's origin. ``max_datagram``: bytes per datagram (default 1200)."""
 
     avatar: str
     host: str = "127.0.0.1"
     port: int = VMC_DEFAULT_PORT
+    origin: str = "calibration"
+    max_datagram: int = 1200
     type: str = field(default="vmc", init=False)
 
 
@@ -371,12 +381,14 @@ def _performer(r: _Reader, base_dir: Path) -> PerformerConfig:
             not isinstance(units, str) and not (math.isfinite(units) and 1e-6 <= units <= 1e3)):
         raise r.fail("units", "'auto', 'm', 'cm', 'mm', 'inch' or metres per file unit in "
                      "[1e-06, 1000]", units)
+    body = r.path("body", base_dir, resolve_path) if "body" in r.table else None
     return PerformerConfig(name, skeleton, cf, units if isinstance(units, str) else float(units),
-                           src)
+                           src, body)
 
 
 def _character_spec(value: str, base_dir: Path) -> str:
-    looks_like_path = value.lower().endswith((".toml", ".bvh")) or "/" in value or \
+    looks_like_path = value.lower().endswith((".toml", ".bvh", ".vrm", ".glb", ".gltf")) or \
+        "/" in value or \
         value.startswith("package:")
     return str(resolve_path(value, base_dir)) if looks_like_path else value
 
@@ -407,9 +419,12 @@ def _avatar(r: _Reader, base_dir: Path, performers: list[str]) -> AvatarConfig:
 def _output(r: _Reader, base_dir: Path, avatars: list[str]) -> OutputConfig:
     kind = r.get("type")
     if kind == "vmc":
-        r = _Reader(r.where, r.table, r.keypath, ("type", "avatar", "host", "port"))
+        r = _Reader(r.where, r.table, r.keypath,
+                    ("type", "avatar", "host", "port", "origin", "max_datagram"))
         out: OutputConfig = VmcOutputConfig(r.string("avatar"), r.string("host", "127.0.0.1"),
-                                            r.integer("port", VMC_DEFAULT_PORT, 1, 65535))
+                                            r.integer("port", VMC_DEFAULT_PORT, 1, 65535),
+                                            r.string("origin", "calibration", VMC_ORIGINS),
+                                            r.integer("max_datagram", 1200, 576, 65507))
     elif kind == "bvh":
         r = _Reader(r.where, r.table, r.keypath, ("type", "avatar", "path"))
         out = BvhOutputConfig(r.string("avatar"), r.path("path", base_dir, resolve_path))
@@ -451,7 +466,7 @@ def parse_config(doc: Mapping[str, Any], where: str = "<config>",
     performers = []
     for i, t in enumerate(top.tables("performers")):
         r = _Reader(where, t, f"performers[{i}]",
-                    ("name", "skeleton", "calibration_frame", "units", "source"))
+                    ("name", "skeleton", "calibration_frame", "units", "source", "body"))
         performers.append(_performer(r, base))
     if not performers:
         raise ConfigError(f"{where}: performers: expected at least one [[performers]] table")
@@ -466,7 +481,8 @@ def parse_config(doc: Mapping[str, Any], where: str = "<config>",
     _unique(where, "avatars", anames)
     outputs = []
     for i, t in enumerate(top.tables("outputs")):
-        r = _Reader(where, t, f"outputs[{i}]", ("type", "avatar", "host", "port", "path"))
+        r = _Reader(where, t, f"outputs[{i}]",
+                    ("type", "avatar", "host", "port", "path", "origin", "max_datagram"))
         outputs.append(_output(r, base, anames))
     return Config(server, tuple(performers), tuple(avatars), tuple(outputs))
 

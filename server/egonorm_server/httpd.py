@@ -10,20 +10,30 @@ Routes:
   figures are not shown to the network.
 - ``POST /control/calibrate?performer=NAME`` with ``Authorization: Bearer <token>``:
   re-capture that performer's calibration pose from its current frame (see app).
+- ``POST /control/calibrate-body?performer=NAME&seconds=S`` (same token): record S seconds
+  of the performer and fit its body model from the touches in them (docs/calibration.md);
+  answers when the fit is in use (200), 409 when the recording had no holds or the fit was
+  refused.
 - ``GET /``, ``GET /<file>``: the viewer from ``web_root`` (``/`` is ``index.html``);
   ``/node_modules/three/...`` is served from ``web_root/node_modules/three`` so the viewer
   works offline; other ``node_modules`` paths, dot-files, ``..``, NUL, backslashes and
   symlinks leaving ``web_root`` are refused (404).
+- ``GET /avatars/index.json``: ``{stream: {"url", "kind", "nodes"}}`` for every avatar read
+  from a VRM/glTF file (``kind`` ``vrm1``/``vrm0``/``gltf``; ``nodes`` the glTF node index
+  of each skeleton joint, in the stream's joint order); ``GET /avatars/<stream>/<file>``
+  that file. Only those files are served, under the same rule as ``/metrics`` (loopback, or
+  the token off loopback): a user's avatar is theirs.
+- ``/node_modules/@pixiv/three-vrm/...`` is served like three (the VRM loader).
 - A WebSocket upgrade on ``/`` or ``/ws``: checked here, then handed to the hub; beyond
   ``max_clients`` connected clients it is refused with 503 (``Retry-After``).
 
 Access rules:
 
-- Host (DNS rebinding): on a loopback bind, ``/healthz``, ``/metrics``, the control request
-  and the WebSocket need a ``Host`` header naming this server: ``localhost``, a loopback
-  IP literal (``127.0.0.1``, ``[::1]``), the bind host or one of ``allowed_hosts`` (any
-  port); a page of another site whose name was rebound to 127.0.0.1 sends its own name
-  and is refused (403). A request without ``Host`` (not a browser) passes.
+- Host (DNS rebinding): on a loopback bind, ``/healthz``, ``/metrics``, ``/avatars/``, the
+  control requests and the WebSocket need a ``Host`` header naming this server:
+  ``localhost``, a loopback IP literal (``127.0.0.1``, ``[::1]``), the bind host or one of
+  ``allowed_hosts`` (any port); a page of another site whose name was rebound to 127.0.0.1
+  sends its own name and is refused (403). A request without ``Host`` (not a browser) passes.
 
 - Origin: a handshake without ``Origin`` (a non-browser client) passes; otherwise the
   Origin must be in ``allowed_origins`` or be the server's own address
@@ -42,7 +52,8 @@ import asyncio
 import hmac
 import json
 import urllib.parse
-from collections.abc import Awaitable, Callable
+from collections.abc import Awaitable, Callable, Mapping
+from dataclasses import dataclass
 from http import HTTPStatus
 from pathlib import Path
 from typing import Any
@@ -63,10 +74,24 @@ CONTENT_TYPES: dict[str, str] = {
     ".ico": "image/x-icon", ".wasm": "application/wasm", ".txt": "text/plain; charset=utf-8",
     ".md": "text/plain; charset=utf-8", ".bvh": "text/plain; charset=utf-8",
     ".glb": "model/gltf-binary", ".gltf": "model/gltf+json", ".woff2": "font/woff2",
+    ".vrm": "model/gltf-binary",
 }
+#: npm packages under ``web_root/node_modules`` the viewer may load
+SERVED_PACKAGES: tuple[tuple[str, ...], ...] = (("three",), ("@pixiv", "three-vrm"))
 MAX_STATIC_BYTES = 32 * 2**20
+MAX_AVATAR_BYTES = 512 * 2**20
 
 Control = Callable[[str], Awaitable[dict[str, Any]]]
+ControlBody = Callable[[str, float], Awaitable[dict[str, Any]]]
+
+
+@dataclass(frozen=True)
+class AvatarFile:
+    """An avatar's model file for the viewer: path, kind and the joint -> node indices."""
+
+    path: Path
+    kind: str
+    nodes: tuple[int, ...]
 
 
 def response(status: int, body: bytes | str, content_type: str = "text/plain; charset=utf-8",
@@ -93,7 +118,9 @@ def resolve_static(root: Path, url_path: str) -> Path | None:
     parts = [p for p in path.split("/") if p not in ("", ".")]
     if any(p == ".." or p.startswith(".") for p in parts):
         return None
-    if parts and parts[0] == "node_modules" and (len(parts) < 3 or parts[1] != "three"):
+    if parts and parts[0] == "node_modules" and not any(
+            tuple(parts[1:1 + len(pkg)]) == pkg and len(parts) > 1 + len(pkg)
+            for pkg in SERVED_PACKAGES):
         return None
     base = root.resolve()
     target = base.joinpath(*parts) if parts else base
@@ -143,11 +170,14 @@ class HttpRoutes:
         health: returns the ``/healthz`` JSON body.
         control: ``await control(performer)`` recalibrates (KeyError: unknown performer,
             LookupError / ValueError: not possible now, with a message).
+        control_body: ``await control_body(performer, seconds)`` records and fits the
+            performer's body (same errors); None: the route answers 400.
         host: the bind host.
         ws_token: token WebSocket clients must present (None: none needed).
         control_token: token the control endpoint needs.
         control_loopback_only: accept control requests only from loopback peers.
         allowed_origins: extra browser origins (lower case, no trailing slash).
+        avatar_files: stream name -> its model file (see ``/avatars/`` above).
         allowed_hosts: extra ``Host`` names accepted on a loopback bind (lower case).
         max_clients: WebSocket clients at most; ``clients()`` says how many are connected.
     """
@@ -155,17 +185,21 @@ class HttpRoutes:
     def __init__(self, *, web_root: Path, metrics: Metrics,
                  health: Callable[[], dict[str, Any]], control: Control, host: str,
                  ws_token: str | None, control_token: str, control_loopback_only: bool,
-                 allowed_origins: tuple[str, ...] = (), allowed_hosts: tuple[str, ...] = (),
+                 allowed_origins: tuple[str, ...] = (),
+                 avatar_files: Mapping[str, AvatarFile] | None = None,
+                 control_body: ControlBody | None = None, allowed_hosts: tuple[str, ...] = (),
                  max_clients: int = 64, clients: Callable[[], int] = lambda: 0) -> None:
         self.web_root = web_root
         self.metrics = metrics
         self.health = health
         self.control = control
+        self.control_body = control_body
         self.host = host
         self.ws_token = ws_token
         self.control_token = control_token
         self.control_loopback_only = control_loopback_only
         self.allowed_origins = set(allowed_origins)
+        self.avatar_files = dict(avatar_files or {})
         self.allowed_hosts = {h.strip("[]").rstrip(".") for h in allowed_hosts}
         self.max_clients = int(max_clients)
         self.clients = clients
@@ -227,7 +261,9 @@ class HttpRoutes:
         path = split.path
         query = urllib.parse.parse_qs(split.query)
         upgrade = "websocket" in request.headers.get("Upgrade", "").lower()
-        private = upgrade or path in ("/healthz", "/metrics", "/control/calibrate")
+        private = (upgrade or path in ("/healthz", "/metrics", "/control/calibrate",
+                                       "/control/calibrate-body")
+                   or path.startswith("/avatars/"))
         if private and not self.host_ok(request):
             return self._reject("host", 403, "Host header does not name this server")
         if upgrade:
@@ -244,15 +280,20 @@ class HttpRoutes:
                                     "clients connected (max_clients)",
                                     extra=(("Retry-After", "5"),))
             return None
-        if path == "/control/calibrate":
+        if path in ("/control/calibrate", "/control/calibrate-body"):
             if method != "POST":
                 return response(405, "use POST\n", extra=(("Allow", "POST"),))
-            return await self._calibrate(connection, request, query)
+            return await self._calibrate(connection, request, query,
+                                         body=path.endswith("-body"))
         if method != "GET":
             return response(405, "method not allowed\n", extra=(("Allow", "GET"),))
+        authorized = is_loopback(self.host) or token_ok(
+            query.get("token", [None])[0] or bearer(request.headers), self.ws_token)
+        if path.startswith("/avatars/"):
+            if not authorized:
+                return self._reject("avatar_token", 401, "token required")
+            return await self._avatar(path)
         if path in ("/healthz", "/metrics"):
-            authorized = is_loopback(self.host) or token_ok(
-                query.get("token", [None])[0] or bearer(request.headers), self.ws_token)
             if path == "/healthz":
                 return json_response(200, self.health() if authorized else {"status": "ok"})
             if not authorized:
@@ -272,8 +313,31 @@ class HttpRoutes:
         ctype = CONTENT_TYPES.get(file.suffix.lower(), "application/octet-stream")
         return response(200, data, ctype)
 
+    def avatar_url(self, stream: str) -> str:
+        """Where the viewer fetches ``stream``'s model file."""
+        f = self.avatar_files[stream]
+        return (f"/avatars/{urllib.parse.quote(stream, safe='')}/"
+                f"{urllib.parse.quote(f.path.name, safe='')}")
+
+    async def _avatar(self, path: str) -> Response:
+        if path == "/avatars/index.json":
+            return json_response(200, {s: {"url": self.avatar_url(s), "kind": f.kind,
+                                           "nodes": list(f.nodes)}
+                                       for s, f in self.avatar_files.items()})
+        parts = path.split("/")
+        stream = urllib.parse.unquote(parts[2]) if len(parts) == 4 else ""
+        f = self.avatar_files.get(stream)
+        if f is None or self.avatar_url(stream) != path:
+            return response(404, "not found\n")
+        try:
+            data = await asyncio.to_thread(_read_capped, f.path, MAX_AVATAR_BYTES)
+        except OSError:
+            return response(404, "not found\n")
+        return response(200, data, CONTENT_TYPES.get(f.path.suffix.lower(),
+                                                     "application/octet-stream"))
+
     async def _calibrate(self, connection: ServerConnection, request: Request,
-                         query: dict[str, list[str]]) -> Response:
+                         query: dict[str, list[str]], body: bool = False) -> Response:
         peer = connection.remote_address
         if self.control_loopback_only and not (peer and is_loopback(str(peer[0]))):
             return self._reject("control_peer", 403, "control requests only from loopback")
@@ -283,7 +347,13 @@ class HttpRoutes:
         if len(names) != 1 or not names[0]:
             return json_response(400, {"error": "expected ?performer=NAME"})
         try:
-            result = await self.control(names[0])
+            if body:
+                seconds = _seconds(query)
+                if seconds is None or self.control_body is None:
+                    return json_response(400, {"error": "expected ?performer=NAME&seconds=S"})
+                result = await self.control_body(names[0], seconds)
+            else:
+                result = await self.control(names[0])
         except KeyError as e:
             return json_response(404, {"error": str(e.args[0]) if e.args else str(e)})
         except (LookupError, ValueError) as e:
@@ -291,7 +361,15 @@ class HttpRoutes:
         return json_response(200, result)
 
 
-def _read_capped(path: Path) -> bytes:
-    if path.stat().st_size > MAX_STATIC_BYTES:
+def _seconds(query: dict[str, list[str]]) -> float | None:
+    values = query.get("seconds", [])
+    try:
+        return float(values[0]) if len(values) == 1 else None
+    except ValueError:
+        return None
+
+
+def _read_capped(path: Path, cap: int = MAX_STATIC_BYTES) -> bytes:
+    if path.stat().st_size > cap:
         raise OSError("file too large")
     return path.read_bytes()

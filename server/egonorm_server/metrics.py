@@ -188,8 +188,8 @@ class Metrics:
         clients: ``egonorm_clients`` connected WebSocket clients.
         refused: ``egonorm_http_refused_total{reason}`` requests and WebSocket handshakes
             refused: ``max_clients``, ``host`` (Host header not a name of this server),
-            ``origin``, ``token``, ``path``, ``metrics_token``, ``control_peer``,
-            ``control_token``.
+            ``origin``, ``token``, ``path``, ``metrics_token``, ``avatar_token``,
+            ``control_peer``, ``control_token``.
         client_messages: ``egonorm_client_messages_total{kind}`` messages received from
             clients: ``subscribe``, ``ignored`` (another type), ``junk`` (not a msgpack map).
         stage: ``egonorm_stage_seconds{stage}``: ``decode`` (datagram received -> frame in

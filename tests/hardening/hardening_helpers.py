@@ -47,7 +47,7 @@ def serve(cfg: Path, *extra: str, preexec: Callable[[], None] | None = None,
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     env.pop("EGONORM_HOST", None)
     env.pop("EGONORM_TOKEN", None)
-    proc = subprocess.Popen([sys.executable, "-m", "egonorm_server.cli", "serve", "--config",
+    proc = subprocess.Popen([sys.executable, "-m", "egonorm_cli", "serve", "--config",
                              str(cfg), *extra], stdout=subprocess.PIPE, stderr=stderr,
                             text=True, env=env, cwd=str(cfg.parent), preexec_fn=preexec)
     assert proc.stdout is not None

@@ -10,7 +10,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from egonorm_server.cli import BROKEN_PIPE_STATUS, main
+from egonorm_cli.cli import BROKEN_PIPE_STATUS, main
 from hardening_helpers import DEMO_BVH, REPO, replay_config
 
 UDP_TOML = """
@@ -118,7 +118,7 @@ def test_unknown_units(tmp_path: Path, capsys: pytest.CaptureFixture[str],
 
 def test_inspect_into_a_closed_pipe() -> None:
     """``egonorm inspect FILE --joints | head -1``: no BrokenPipeError traceback."""
-    cmd = [sys.executable, "-m", "egonorm_server.cli", "inspect", str(DEMO_BVH), "--joints"]
+    cmd = [sys.executable, "-m", "egonorm_cli", "inspect", str(DEMO_BVH), "--joints"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=REPO)
     assert proc.stdout is not None and proc.stderr is not None
     first = proc.stdout.readline()

@@ -12,7 +12,7 @@ from pathlib import Path
 import msgpack
 import numpy as np
 import pytest
-from egonorm_server.cli import main
+from egonorm_cli.cli import main
 from egonorm_server.ingest.native import DECLARE_LIMITS, NativeDecoder, encode_skeleton
 
 from egonorm_core.bvh import DEFAULT_LIMITS, BvhError, BvhLimits, parse_bvh, read_bvh

@@ -7,13 +7,15 @@ import sys
 import time
 from pathlib import Path
 
+from egonorm_server.body_file import apply_body_file
+from egonorm_server.characters import load_character, performer_from_clip
+from egonorm_server.errors import UserError
+
 from egonorm_core.bvh import clip_to_motion, motion_to_clip, read_bvh, write_bvh
 from egonorm_core.methods import DEFAULT_METHOD, METHODS
 from egonorm_core.retarget import Retargeter
 
-from .characters import load_character, performer_from_clip
 from .cmd_inspect import add_limit_arguments, limits_of
-from .errors import UserError
 from .progress import Progress
 
 NAME = "retarget"
@@ -24,7 +26,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     """Register the options."""
     p.add_argument("source", metavar="SRC.bvh", help="performer clip")
     p.add_argument("--target", "-t", required=True, metavar="CHAR",
-                   help="avatar: a name from configs/characters, a .toml or a .bvh file")
+                   help="avatar: a name from configs/characters, a .toml, .bvh, .vrm, .glb or "
+                        ".gltf file")
     p.add_argument("-o", "--output", required=True, metavar="OUT.bvh", help="output BVH")
     p.add_argument("--method", "-m", default=DEFAULT_METHOD, choices=METHODS,
                    help=f"retargeting method (default {DEFAULT_METHOD})")
@@ -35,6 +38,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--calibration-frame", type=int, default=None, metavar="N",
                    help="frame of SRC holding the calibration (T-)pose "
                         "(default: frame 0 when it is a T-pose, else the OFFSET pose)")
+    p.add_argument("--performer-body", type=Path, default=None, metavar="BODY.toml",
+                   help="the performer's fitted body (egonorm calibrate-body); its skeleton "
+                        "must be SRC's")
     p.add_argument("--quiet", "-q", action="store_true", help="no progress output")
     add_limit_arguments(p)
 
@@ -45,9 +51,12 @@ def run(args: argparse.Namespace) -> int:
     clip = read_bvh(src_path, limits_of(args))
     if clip.num_frames == 0:
         raise UserError(f"{src_path}: the clip has no frames")
-    motion, _scale, reason = clip_to_motion(clip, args.units)
+    # the performer first: its errors (units, calibration frame) name the file
     performer = performer_from_clip(clip, args.units, args.calibration_frame,
                                     name=src_path.stem)
+    motion, _scale, reason = clip_to_motion(clip, args.units)
+    if args.performer_body is not None:
+        performer = apply_body_file(performer, args.performer_body)
     target = load_character(args.target, units=args.target_units)
     t0 = time.perf_counter()
     rt = Retargeter(performer, target, args.method)

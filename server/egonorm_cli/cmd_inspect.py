@@ -6,10 +6,10 @@ import argparse
 import dataclasses
 from collections import Counter
 
+from egonorm_server.errors import UserError
+
 from egonorm_core.bvh import DEFAULT_LIMITS, BvhLimits, clip_to_motion, read_bvh, resolve_units
 from egonorm_core.humanoid import CANONICAL, HumanoidMapError, find_humanoid_map
-
-from .errors import UserError
 
 NAME = "inspect"
 HELP = "describe a BVH file: skeleton, channels, frames, units and the humanoid map found"
