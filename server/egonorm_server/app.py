@@ -41,7 +41,7 @@ from .config import (
     VmcOutputConfig,
     is_loopback,
 )
-from .errors import ConfigError, UserError
+from .errors import ConfigError, os_error_as
 from .httpd import AvatarFile, HttpRoutes
 from .ingest._bounds import FrameBounds
 from .ingest.adapters import BvhReplaySource, Decoder, SerialSource, UdpSource
@@ -54,12 +54,11 @@ from .outputs import BvhRecorder, VmcSender, calibration_origin
 from .pipeline import PerformerRuntime, Pipeline, performer_stream
 from .protocol import avatar_info, encode_hello, performer_info
 from .source_watch import watch
-from .tasks import cancel_and_wait
+from .tasks import cancel_and_wait, close_server
 
 log = logging.getLogger("egonorm.app")
 
-#: Seconds :meth:`App.stop` gives clients to complete the closing handshake before their
-#: connections are aborted (a client that stopped reading never completes it).
+#: Seconds :meth:`App.stop` gives clients to close before aborting their connections.
 CLOSE_GRACE_S = 0.4
 
 Clock = Callable[[], float]
@@ -123,15 +122,13 @@ class App:
     def _where(self, key: str) -> str:
         return f"{self.config.path or '<config>'}: {key}"
 
-    def _key(self, p: PerformerConfig, key: str) -> str:
+    def _key(self, p: PerformerConfig, key: str) -> str:  # performers[i].key
         return self._where(f"performers[{self.config.performers.index(p)}].{key}")
 
     def _read_bvh(self, path: Path, key: str) -> BvhClip:
         """A BVH file the configuration names (``key``), within the configured limits."""
-        try:
+        with os_error_as(f"{key}: cannot read {path}"):
             return read_bvh(path, self.config.server.bvh_limits)
-        except OSError as e:
-            raise UserError(f"{key}: cannot read {path}: {e.strerror or e}") from None
 
     def _load_performer(self, p: PerformerConfig) -> Character:
         clip = self._read_bvh(p.skeleton, self._key(p, "skeleton"))
@@ -204,13 +201,9 @@ class App:
             ch = self._avatars[a.name]
             if isinstance(o, BvhOutputConfig):
                 clip = self._clips[a.performer]
-                try:
-                    rec = BvhRecorder(a.name, ch, o.path, clip.frame_time,
-                                      clip.frame_time_text)
-                except OSError as e:
-                    raise UserError(f"{self._where(f'outputs[{i}].path')}: cannot create "
-                                    f"{o.path}: {e.strerror or e}") from None
-                self.recorders.append(rec)
+                with os_error_as(f"{self._where(f'outputs[{i}].path')}: cannot create {o.path}"):
+                    self.recorders.append(BvhRecorder(a.name, ch, o.path, clip.frame_time,
+                                                      clip.frame_time_text))
             elif isinstance(o, VmcOutputConfig):
                 sender = VmcSender(a.name, ch, o.host, o.port, self.metrics, self.clock,
                                    o.max_datagram)
@@ -270,24 +263,20 @@ class App:
                 motion = self._replay_motion(p, s)
                 src = BvhReplaySource(motion, on_frame=on_frame, performer=name, rate=s.rate,
                                       loop=s.loop, clock=self.clock, sleep=self.sleep,
-                                      stale_after=stale)
+                                      stale_after=stale, bounds=bounds)
                 self._tasks.append(asyncio.create_task(src.run(), name=f"replay-{name}"))
             elif isinstance(s, UdpSourceConfig):
                 src = UdpSource(self._decoder(p, s.format, False), on_frame=on_frame,
                                 host=s.host, port=s.port, clock=self.clock, performer=name,
-                                stale_after=stale, name=f"udp:{name}")
-                src.bounds = bounds
-                try:
+                                stale_after=stale, name=f"udp:{name}", bounds=bounds)
+                with os_error_as(f"{self._key(p, 'source')}: cannot listen on udp "
+                                 f"{s.host}:{s.port}"):
                     self.source_addresses[name] = await src.start()
-                except OSError as e:
-                    raise UserError(f"{self._key(p, 'source')}: cannot listen on udp "
-                                    f"{s.host}:{s.port}: {e.strerror or e}") from None
             elif isinstance(s, SerialSourceConfig):
                 src = SerialSource(self._decoder(p, s.format, True), s.device,
                                    on_frame=on_frame, baudrate=s.baud, clock=self.clock,
-                                   performer=name, stale_after=stale)
+                                   performer=name, stale_after=stale, bounds=bounds)
                 src.start(asyncio.get_running_loop())
-            src.bounds = bounds
             self.sources[name] = src
             self.metrics.source_stale.set_function(_stale_reader(src), name)
         self.metrics.collectors.append(self._collect)
@@ -335,12 +324,10 @@ class App:
                                  allowed_hosts=srv.allowed_hosts,
                                  max_clients=srv.max_clients,
                                  clients=lambda: len(self.hub.clients))
-        try:
+        with os_error_as(f"cannot listen on {srv.host}:{srv.port} (WebSocket and HTTP, "
+                         "server.port)"):
             self.server = await start_server(self.hub, srv.host, srv.port,
                                              srv.max_message_bytes, self.routes.process_request)
-        except OSError as e:
-            raise UserError(f"cannot listen on {srv.host}:{srv.port} (WebSocket and HTTP, "
-                            f"server.port): {e.strerror or e}") from None
         # only a server that is listening writes the token file (a second server on the
         # same configuration that cannot bind leaves the first one's token alone)
         if loopback_only and self.config.path is not None:
@@ -376,33 +363,13 @@ class App:
         for v in self.vmc:
             v.close()
         if self.server is not None:
-            await self._close_server(self.server)
+            await close_server(self.server, CLOSE_GRACE_S)
             self.server = None
         if self.token_file is not None:
             # a process removes only what it created: the file may hold another run's token
             if calib.read_token_file(self.token_file) == self.control_token:
                 self.token_file.unlink(missing_ok=True)
             self.token_file = None
-
-    async def _close_server(self, server: Server) -> None:
-        """Close every connection: a closing handshake for :data:`CLOSE_GRACE_S`, then the
-        remaining connections (clients that stopped reading, or whose process no longer
-        runs its loop) are aborted, so shutdown never waits on a client."""
-        server.close()
-        try:
-            await asyncio.wait_for(asyncio.shield(server.wait_closed()), CLOSE_GRACE_S)
-            return
-        except TimeoutError:
-            pass
-        stuck = list(server.all_connections)
-        for conn in stuck:
-            conn.transport.abort()
-        log.info("aborted %d connection(s) that did not close in %.1f s", len(stuck),
-                 CLOSE_GRACE_S)
-        try:
-            await asyncio.wait_for(server.wait_closed(), CLOSE_GRACE_S)
-        except TimeoutError:
-            log.warning("server connections still open after the shutdown grace period")
 
     # ------------------------------------------------------------------ control
     def _recalibrate(self, performer: str, cal: calib.CalibrationFrame

@@ -3,7 +3,12 @@
 from __future__ import annotations
 
 import asyncio
+import logging
 from collections.abc import Iterable
+
+from websockets.asyncio.server import Server
+
+log = logging.getLogger("egonorm.app")
 
 
 async def cancel_and_wait(tasks: Iterable[asyncio.Task[None]]) -> None:
@@ -16,3 +21,23 @@ async def cancel_and_wait(tasks: Iterable[asyncio.Task[None]]) -> None:
             await t
         except asyncio.CancelledError:
             pass
+
+
+async def close_server(server: Server, grace_s: float) -> None:
+    """Close a websockets server and every connection: a closing handshake for ``grace_s``
+    seconds, then the remaining connections (clients that stopped reading, or whose process
+    no longer runs its loop) are aborted, so a shutdown never waits on a client."""
+    server.close()
+    try:
+        await asyncio.wait_for(asyncio.shield(server.wait_closed()), grace_s)
+        return
+    except TimeoutError:
+        pass
+    stuck = list(server.all_connections)
+    for conn in stuck:
+        conn.transport.abort()
+    log.info("aborted %d connection(s) that did not close in %.1f s", len(stuck), grace_s)
+    try:
+        await asyncio.wait_for(server.wait_closed(), grace_s)
+    except TimeoutError:
+        log.warning("server connections still open after the shutdown grace period")

@@ -44,7 +44,8 @@ class Decoder(Protocol):
 
 class _Source:
     def __init__(self, name: str, stats: IngestStats, on_frame: FrameCallback, clock: Clock,
-                 performer: str | None, stale_after: float, log_interval: float) -> None:
+                 performer: str | None, stale_after: float, log_interval: float,
+                 bounds: FrameBounds | None = None) -> None:
         self.name = name
         self.stats = stats
         self.on_frame = on_frame
@@ -54,7 +55,7 @@ class _Source:
         self.log_interval = float(log_interval)
         self.last_frame_time: float | None = None
         #: the physical range a frame must lie in (dropped and counted otherwise)
-        self.bounds = FrameBounds()
+        self.bounds = bounds if bounds is not None else FrameBounds()
         self._seq: dict[str | None, int] = {}
         self._last_log = -float("inf")
 
@@ -117,14 +118,15 @@ class UdpSource(_Source):
         performer: performer for frames whose format carries none.
         stale_after: seconds without a frame before ``stale`` is True.
         log_interval: seconds between two error log lines.
+        bounds: the range check of every frame (default :class:`FrameBounds`'s).
     """
 
     def __init__(self, decoder: Decoder, *, on_frame: FrameCallback, host: str = "127.0.0.1",
                  port: int = 0, clock: Clock = time.monotonic, performer: str | None = None,
                  stale_after: float = 1.0, log_interval: float = 5.0,
-                 name: str | None = None) -> None:
+                 name: str | None = None, bounds: FrameBounds | None = None) -> None:
         super().__init__(name or f"udp://{host}:{port}", decoder.stats, on_frame, clock,
-                         performer, stale_after, log_interval)
+                         performer, stale_after, log_interval, bounds)
         self.decoder = decoder
         self.host, self.port = host, int(port)
         self._transport: asyncio.DatagramTransport | None = None
@@ -238,9 +240,10 @@ class SerialSource(_Source):
                  log_interval: float = 5.0, backoff_initial: float = 0.1,
                  backoff_max: float = 5.0, read_timeout: float = 0.1, read_size: int = 4096,
                  open_port: Callable[[str, int, float], SerialLike] = _open_serial,
-                 wait: Callable[[float], bool] | None = None) -> None:
+                 wait: Callable[[float], bool] | None = None,
+                 bounds: FrameBounds | None = None) -> None:
         super().__init__(f"serial:{port}", decoder.stats, on_frame, clock, performer,
-                         stale_after, log_interval)
+                         stale_after, log_interval, bounds)
         self.decoder = decoder
         self.port, self.baudrate = port, int(baudrate)
         self.backoff_initial, self.backoff_max = float(backoff_initial), float(backoff_max)
@@ -350,11 +353,12 @@ class BvhReplaySource(_Source):
     def __init__(self, motion: Motion, *, on_frame: FrameCallback, performer: str = "replay",
                  rate: float = 1.0, loop: bool = True, clock: Clock = time.monotonic,
                  sleep: Callable[[float], Awaitable[object]] = asyncio.sleep,
-                 stale_after: float = 1.0, log_interval: float = 5.0) -> None:
+                 stale_after: float = 1.0, log_interval: float = 5.0,
+                 bounds: FrameBounds | None = None) -> None:
         if not rate > 0:
             raise ValueError(f"replay rate must be positive, got {rate!r}")
         super().__init__(f"replay:{performer}", IngestStats(), on_frame, clock, performer,
-                         stale_after, log_interval)
+                         stale_after, log_interval, bounds)
         self.motion = motion
         self.rate = float(rate)
         #: shortest sleep between two wake-ups [s], whatever the rate and frame time: the
