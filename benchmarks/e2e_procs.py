@@ -132,7 +132,8 @@ def _child_env() -> dict[str, str]:
 def write_config(directory: Path, avatars: Sequence[str] = AVATARS,
                  method: str = "egonorm") -> Path:
     """The server configuration of the benchmark (see the module docstring)."""
-    lines = ["[server]", 'host = "127.0.0.1"', "port = 0", 'retarget_place = "auto"', "",
+    lines = ["[server]", 'host = "127.0.0.1"', "port = 0", 'retarget_place = "auto"',
+             "max_clients = 1024", "",  # the settings go up to 128 clients (default cap 64)
              "[[performers]]", f'name = "{PERFORMER}"', f'skeleton = "{SKELETON}"',
              "calibration_frame = 0", 'units = "auto"',
              'source = { type = "udp", host = "127.0.0.1", port = 0, format = "native" }', ""]
