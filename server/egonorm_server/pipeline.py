@@ -97,7 +97,7 @@ class StreamPose:
 def pose_is_finite(pose: StreamPose) -> bool:
     """Whether every number of the pose is finite as the float32 clients receive (NaN
     fails the comparison)."""
-    return all(float(np.abs(a).max(initial=0.0)) < _F32_MAX
+    return all(-_F32_MAX < float(a.min(initial=0.0)) and float(a.max(initial=0.0)) < _F32_MAX
                for a in (pose.rotations, pose.translations, pose.world_rotations,
                          pose.world_positions))
 
