@@ -26,7 +26,8 @@ async def cancel_and_wait(tasks: Iterable[asyncio.Task[None]]) -> None:
 async def close_server(server: Server, grace_s: float) -> None:
     """Close a websockets server and every connection: a closing handshake for ``grace_s``
     seconds, then the remaining connections (clients that stopped reading, or whose process
-    no longer runs its loop) are aborted, so a shutdown never waits on a client."""
+    no longer runs its loop) are aborted and their handlers cancelled, so a shutdown never
+    waits on a client."""
     server.close()
     try:
         await asyncio.wait_for(asyncio.shield(server.wait_closed()), grace_s)
@@ -36,6 +37,8 @@ async def close_server(server: Server, grace_s: float) -> None:
     stuck = list(server.all_connections)
     for conn in stuck:
         conn.transport.abort()
+    for task in list(getattr(server, "handler_tasks", ())):
+        task.cancel()  # e.g. a request still waiting for a body-calibration recording
     log.info("aborted %d connection(s) that did not close in %.1f s", len(stuck), grace_s)
     try:
         await asyncio.wait_for(server.wait_closed(), grace_s)

@@ -6,15 +6,19 @@ from __future__ import annotations
 
 import base64
 import dataclasses
+import http.client
 import os
 import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
+import urllib.request
 from pathlib import Path
 
 import pytest
+from egonorm_server.calibration import token_path
 from egonorm_server.config import ServerConfig, load_config
 from egonorm_server.config_settings import SETTING_RANGES
 from egonorm_server.errors import ConfigError
@@ -136,11 +140,28 @@ def _stop(proc: subprocess.Popen[str]) -> float:
     return time.monotonic() - t0
 
 
+def _body_calibration(port: int, token: str) -> threading.Thread:
+    """A control request that waits for a 30 s body-calibration recording, in a thread."""
+    def post() -> None:
+        req = urllib.request.Request(
+            f"http://127.0.0.1:{port}/control/calibrate-body?performer=cmu&seconds=30",
+            method="POST", headers={"Authorization": f"Bearer {token}"})
+        try:
+            urllib.request.urlopen(req, timeout=60).read()
+        except (OSError, http.client.HTTPException):
+            pass  # the server went away mid-request: expected
+
+    th = threading.Thread(target=post, daemon=True)
+    th.start()
+    return th
+
+
 def test_sigterm_stops_the_server_with_stuck_clients(tmp_path: Path) -> None:
-    """Four clients that stopped reading, and a client process whose event loop ended
-    without closing its socket: the server still stops by itself. (The measured time is
-    printed; the closing handshake gets :data:`egonorm_server.app.CLOSE_GRACE_S`, then the
-    connections are aborted.)"""
+    """Four clients that stopped reading, a client process whose event loop ended without
+    closing its socket and a control request waiting for a 30 s recording: the server still
+    stops by itself. (The measured time is printed; the closing handshake gets
+    :data:`egonorm_server.app.CLOSE_GRACE_S`, then connections are aborted and their
+    handlers cancelled.)"""
     # a replay as fast as allowed, of a clip whose frame time is a microsecond
     clip = tmp_path / "fast.bvh"
     text = DEMO_BVH.read_text(encoding="utf-8").replace("Frame Time: .0166667",
@@ -157,8 +178,11 @@ def test_sigterm_stops_the_server_with_stuck_clients(tmp_path: Path) -> None:
                                    f"ws://127.0.0.1:{port}/ws"], stdout=subprocess.PIPE,
                                   text=True)
         assert client.stdout is not None and client.stdout.readline().strip() == "ready"
+        waiting = _body_calibration(port, token_path(cfg).read_text().strip())
         time.sleep(1.0)  # the stuck clients' buffers fill
         took = _stop(proc)
+        waiting.join(30)
+        assert not waiting.is_alive()
         print(f"stopped {took:.2f} s after SIGTERM")
     finally:
         for s in socks:
