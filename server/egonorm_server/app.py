@@ -58,9 +58,6 @@ from .tasks import cancel_and_wait, close_server
 
 log = logging.getLogger("egonorm.app")
 
-#: Seconds :meth:`App.stop` gives clients to close before aborting their connections.
-CLOSE_GRACE_S = 0.4
-
 Clock = Callable[[], float]
 Sleep = Callable[[float], Awaitable[object]]
 Source = UdpSource | SerialSource | BvhReplaySource
@@ -94,7 +91,7 @@ class App:
         self.clock = clock
         self.sleep = sleep
         self.metrics = Metrics()
-        self.hub = Hub(self.metrics, clock)
+        self.hub = Hub(self.metrics, clock, config.server.max_clients)
         self.pipeline: Pipeline | None = None
         self.server: Server | None = None
         self.routes: HttpRoutes | None = None
@@ -119,19 +116,17 @@ class App:
                                  if config.path is not None else None)
 
     # ------------------------------------------------------------------ building
-    def _where(self, key: str) -> str:
-        return f"{self.config.path or '<config>'}: {key}"
+    def _key(self, key: str, p: PerformerConfig | None = None) -> str:
+        """``"<config file>: <key>"`` (the key ``performers[i].<key>`` for performer ``p``)."""
+        i = None if p is None else self.config.performers.index(p)
+        return f"{self.config.path or '<config>'}: {key if p is None else f'performers[{i}].{key}'}"
 
-    def _key(self, p: PerformerConfig, key: str) -> str:  # performers[i].key
-        return self._where(f"performers[{self.config.performers.index(p)}].{key}")
-
-    def _read_bvh(self, path: Path, key: str) -> BvhClip:
-        """A BVH file the configuration names (``key``), within the configured limits."""
+    def _read_bvh(self, path: Path, key: str) -> BvhClip:  # within the configured limits
         with os_error_as(f"{key}: cannot read {path}"):
             return read_bvh(path, self.config.server.bvh_limits)
 
     def _load_performer(self, p: PerformerConfig) -> Character:
-        clip = self._read_bvh(p.skeleton, self._key(p, "skeleton"))
+        clip = self._read_bvh(p.skeleton, self._key("skeleton", p))
         self._clips[p.name] = clip
         base = performer_from_clip(clip, p.units, p.calibration_frame, name=p.name)
         if p.body is not None:
@@ -171,6 +166,11 @@ class App:
         for p in self.config.performers:
             character = self._load_performer(p)
             cal = stored.get(p.name)
+            if cal is not None and not self._persists(p.name):
+                log.warning("performer %s: the calibration stored in %s is ignored: a "
+                            "replayed source is calibrated for one run only (delete the "
+                            "file to silence this)", p.name, self.calibration_file)
+                cal = None
             if cal is not None:
                 try:
                     character = calib.calibrated(character, cal)
@@ -201,7 +201,7 @@ class App:
             ch = self._avatars[a.name]
             if isinstance(o, BvhOutputConfig):
                 clip = self._clips[a.performer]
-                with os_error_as(f"{self._where(f'outputs[{i}].path')}: cannot create {o.path}"):
+                with os_error_as(f"{self._key(f'outputs[{i}].path')}: cannot create {o.path}"):
                     self.recorders.append(BvhRecorder(a.name, ch, o.path, clip.frame_time,
                                                       clip.frame_time_text))
             elif isinstance(o, VmcOutputConfig):
@@ -269,7 +269,7 @@ class App:
                 src = UdpSource(self._decoder(p, s.format, False), on_frame=on_frame,
                                 host=s.host, port=s.port, clock=self.clock, performer=name,
                                 stale_after=stale, name=f"udp:{name}", bounds=bounds)
-                with os_error_as(f"{self._key(p, 'source')}: cannot listen on udp "
+                with os_error_as(f"{self._key('source', p)}: cannot listen on udp "
                                  f"{s.host}:{s.port}"):
                     self.source_addresses[name] = await src.start()
             elif isinstance(s, SerialSourceConfig):
@@ -284,7 +284,7 @@ class App:
 
     def _replay_motion(self, p: PerformerConfig, s: ReplaySourceConfig) -> Motion:
         clip = (self._clips[p.name] if s.file == p.skeleton
-                else self._read_bvh(s.file, self._key(p, "source.file")))
+                else self._read_bvh(s.file, self._key("source.file", p)))
         motion, _, _ = clip_to_motion(clip, p.units)
         if motion.skeleton.names != self._base[p.name].skeleton.names:
             raise ConfigError(f"performer {p.name}: the replayed file {s.file} has other "
@@ -310,7 +310,6 @@ class App:
         self._hello({rt.name: rt.character for rt in runtimes})
         self._outputs()
         self.pipeline.sinks = [self.hub.publish, *self.recorders, *self.vmc]
-        self.hub.max_clients = srv.max_clients
         self.pipeline.frame_done = [self.hub.flush]
         self.hub.flush_each_frame = True
         loopback_only = srv.token is None
@@ -328,8 +327,7 @@ class App:
                          "server.port)"):
             self.server = await start_server(self.hub, srv.host, srv.port,
                                              srv.max_message_bytes, self.routes.process_request)
-        # only a server that is listening writes the token file (a second server on the
-        # same configuration that cannot bind leaves the first one's token alone)
+        # only a listening server writes it (a second one that cannot bind leaves it alone)
         if loopback_only and self.config.path is not None:
             path = calib.token_path(self.config.path)
             if calib.write_token_file(path, self.control_token):
@@ -363,12 +361,10 @@ class App:
         for v in self.vmc:
             v.close()
         if self.server is not None:
-            await close_server(self.server, CLOSE_GRACE_S)
+            await close_server(self.server)
             self.server = None
         if self.token_file is not None:
-            # a process removes only what it created: the file may hold another run's token
-            if calib.read_token_file(self.token_file) == self.control_token:
-                self.token_file.unlink(missing_ok=True)
+            calib.remove_token_file(self.token_file, self.control_token)
             self.token_file = None
 
     # ------------------------------------------------------------------ control
@@ -380,9 +376,17 @@ class App:
             rt.warmup()
         return character, rts
 
+    def _persists(self, performer: str) -> bool:
+        """Whether a live calibration of ``performer`` is stored for later runs: not for a
+        replayed file (the demo must not keep whatever frame was playing), else when the
+        server has a configuration file."""
+        src = self.config.performer(performer).source
+        return self.calibration_file is not None and not isinstance(src, ReplaySourceConfig)
+
     async def calibrate(self, performer: str) -> dict[str, Any]:
         """Make the performer's current frame its calibration pose (from the next frame on)
-        and store it beside the configuration.
+        and, unless it replays a file, store it beside the configuration (``saved`` in the
+        answer: the file, or None with the reason in ``note``).
 
         Raises:
             KeyError: no such performer. LookupError: no frame received yet.
@@ -407,12 +411,16 @@ class App:
             chars = {n: (character if n == performer else r.character)
                      for n, r in self.pipeline.performers.items()}
             self._hello(chars, resend=True)
-            if self.calibration_file is not None:
-                await asyncio.to_thread(calib.save_calibration, self.calibration_file,
-                                        performer, cal)
+            saved = self.calibration_file if self._persists(performer) else None
+            if saved is not None:
+                await asyncio.to_thread(calib.save_calibration, saved, performer, cal)
         log.info("performer %s recalibrated from frame %d", performer, cal.seq)
+        note = None
+        if saved is None:
+            note = ("a replayed source: for this run only" if self.calibration_file is not None
+                    else "no configuration file: for this run only")
         return {"performer": performer, "seq": cal.seq,
-                "saved": str(self.calibration_file) if self.calibration_file else None,
+                "saved": str(saved) if saved is not None else None, "note": note,
                 "avatars": [a for a, _ in rts]}
 
     def _warm(self, performer: str, character: Character) -> list[tuple[str, Retargeter]]:

@@ -206,9 +206,10 @@ class Hub:
     Args:
         metrics: counters and histograms.
         clock: server monotonic clock [s] (``t_send``).
+        max_clients: clients served at once (see :attr:`max_clients`).
     """
 
-    def __init__(self, metrics: Metrics, clock: Clock) -> None:
+    def __init__(self, metrics: Metrics, clock: Clock, max_clients: int = 64) -> None:
         self.metrics = metrics
         self.clock = clock
         self.clients: set[ClientSession] = set()
@@ -219,7 +220,7 @@ class Hub:
         self.streams: frozenset[str] = frozenset()
         #: clients served at once; the HTTP check refuses beyond it with 503, and a
         #: handshake that raced past that check is closed here (1013, try again later)
-        self.max_clients = 64
+        self.max_clients = max_clients
         self._ids = itertools.count(1)
 
     def set_hello(self, hello: bytes, streams: Iterable[str], resend: bool = False) -> None:

@@ -155,6 +155,13 @@ def write_token_file(path: Path, token: str) -> bool:
         return False
 
 
+def remove_token_file(path: Path, token: str) -> None:
+    """Delete the token file at ``path`` if it still holds ``token``: a process removes only
+    what it wrote (a later run on the same configuration may have replaced it)."""
+    if read_token_file(path) == token:
+        path.unlink(missing_ok=True)
+
+
 def read_token_file(path: Path) -> str | None:
     """The token stored at ``path``, or None."""
     try:

@@ -10,6 +10,9 @@ from websockets.asyncio.server import Server
 
 log = logging.getLogger("egonorm.app")
 
+#: Seconds a closing server gives its clients before aborting their connections.
+CLOSE_GRACE_S = 0.4
+
 
 async def cancel_and_wait(tasks: Iterable[asyncio.Task[None]]) -> None:
     """Cancel ``tasks`` and wait until each has finished (its CancelledError swallowed)."""
@@ -23,7 +26,7 @@ async def cancel_and_wait(tasks: Iterable[asyncio.Task[None]]) -> None:
             pass
 
 
-async def close_server(server: Server, grace_s: float) -> None:
+async def close_server(server: Server, grace_s: float = CLOSE_GRACE_S) -> None:
     """Close a websockets server and every connection: a closing handshake for ``grace_s``
     seconds, then the remaining connections (clients that stopped reading, or whose process
     no longer runs its loop) are aborted and their handlers cancelled, so a shutdown never

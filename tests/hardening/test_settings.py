@@ -160,7 +160,7 @@ def test_sigterm_stops_the_server_with_stuck_clients(tmp_path: Path) -> None:
     """Four clients that stopped reading, a client process whose event loop ended without
     closing its socket and a control request waiting for a 30 s recording: the server still
     stops by itself. (The measured time is printed; the closing handshake gets
-    :data:`egonorm_server.app.CLOSE_GRACE_S`, then connections are aborted and their
+    :data:`egonorm_server.tasks.CLOSE_GRACE_S`, then connections are aborted and their
     handlers cancelled.)"""
     # a replay as fast as allowed, of a clip whose frame time is a microsecond
     clip = tmp_path / "fast.bvh"
