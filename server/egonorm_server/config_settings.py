@@ -18,6 +18,7 @@ from typing import Any
 from egonorm_core.methods import MethodSettings
 
 from .config_reader import Reader
+from .errors import ConfigError
 
 #: Allowed range of each numeric setting (inclusive; units as in MethodSettings).
 SETTING_RANGES: dict[str, tuple[float, float]] = {
@@ -31,6 +32,8 @@ SETTING_RANGES: dict[str, tuple[float, float]] = {
     "filter_min_cutoff": (0.0, 1000.0),
     "filter_beta": (0.0, 1000.0),
     "filter_d_cutoff": (1e-3, 1000.0),
+    "far_start": (0.0, 10.0),
+    "far_end": (0.0, 10.0),
 }
 #: Range of a numeric setting not listed above.
 DEFAULT_RANGE: tuple[float, float] = (0.0, 1e6)
@@ -54,7 +57,11 @@ def method_settings(r: Reader) -> MethodSettings:
             values[f.name] = r.integer(f.name, lo=int(lo), hi=int(hi))
         else:
             values[f.name] = r.number(f.name, positive=False, lo=lo, hi=hi)
-    return MethodSettings(**values)
+    try:
+        return MethodSettings(**values)
+    except (TypeError, ValueError) as e:  # a rule between settings (far_start <= far_end)
+        raise ConfigError(f"{r.where}: {r.keypath}: expected consistent settings: "
+                          f"{e}") from None
 
 
 def settings_reader(where: str, keypath: str, raw: Mapping[str, Any]) -> Reader:

@@ -44,6 +44,8 @@ BAD_SETTINGS = [
     ("sweep = 1", "avatars[0].settings.sweep", "true or false"),
     ("clearance_keep = \"a lot\"", "avatars[0].settings.clearance_keep", "a number in"),
     ("bogus = 1", "avatars[0].settings.bogus", "unknown key"),
+    ("far_start = 0.2\nfar_end = 0.1", "avatars[0].settings",
+     "expected consistent settings: far_start (0.2) must be >= 0 and at most far_end (0.1)"),
 ]
 
 
