@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from collections import Counter
 
-from egonorm_core.bvh import clip_to_motion, read_bvh, resolve_units
+from egonorm_server.errors import UserError
+
+from egonorm_core.bvh import DEFAULT_LIMITS, BvhLimits, clip_to_motion, read_bvh, resolve_units
 from egonorm_core.humanoid import CANONICAL, HumanoidMapError, find_humanoid_map
 
 NAME = "inspect"
@@ -17,11 +20,32 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("file", metavar="FILE.bvh")
     p.add_argument("--units", default="auto", help="override the unit guess")
     p.add_argument("--joints", action="store_true", help="list every joint with its channels")
+    add_limit_arguments(p)
+
+
+def add_limit_arguments(p: argparse.ArgumentParser) -> None:
+    """``--max-frames`` and ``--max-values``: raise the BVH reading limits for a big file."""
+    d = DEFAULT_LIMITS
+    p.add_argument("--max-frames", type=int, default=d.max_frames, metavar="N",
+                   help=f"largest 'Frames:' count read (default {d.max_frames})")
+    p.add_argument("--max-values", type=int, default=d.max_values, metavar="N",
+                   help="largest frames x max(channels, joints) read (default "
+                        f"{d.max_values}; about 8-60 bytes of memory each)")
+
+
+def limits_of(args: argparse.Namespace) -> BvhLimits:
+    """The BVH limits the options ask for (a bad value is a one-line error)."""
+    try:
+        return dataclasses.replace(DEFAULT_LIMITS, max_frames=args.max_frames,
+                                   max_values=args.max_values)
+    except ValueError as e:
+        raise UserError(f"--max-frames / --max-values: {e}") from None
 
 
 def run(args: argparse.Namespace) -> int:
     """Print the description."""
-    clip = read_bvh(args.file)
+    clip = read_bvh(args.file, limits_of(args))
+    scale, reason = resolve_units(clip, args.units)  # a bad --units fails before any output
     n_end = int(clip.is_end.sum())
     print(f"file:      {args.file}")
     print(f"joints:    {clip.num_joints - n_end} (+{n_end} End Sites), root {clip.names[0]!r}")
@@ -32,7 +56,6 @@ def run(args: argparse.Namespace) -> int:
     fps = 1.0 / clip.frame_time if clip.frame_time > 0 else float("nan")
     print(f"frames:    {clip.num_frames} at {clip.frame_time_text} s ({fps:.3f} fps), "
           f"{clip.num_frames * clip.frame_time:.2f} s")
-    scale, reason = resolve_units(clip, args.units)
     print(f"units:     {scale:g} m per unit ({reason})")
     if args.joints:
         for j, name in enumerate(clip.names):

@@ -15,6 +15,7 @@ from egonorm_core.bvh import clip_to_motion, motion_to_clip, read_bvh, write_bvh
 from egonorm_core.methods import DEFAULT_METHOD, METHODS
 from egonorm_core.retarget import Retargeter
 
+from .cmd_inspect import add_limit_arguments, limits_of
 from .progress import Progress
 
 NAME = "retarget"
@@ -41,12 +42,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="the performer's fitted body (egonorm calibrate-body); its skeleton "
                         "must be SRC's")
     p.add_argument("--quiet", "-q", action="store_true", help="no progress output")
+    add_limit_arguments(p)
 
 
 def run(args: argparse.Namespace) -> int:
     """Retarget and write; prints where the output went."""
     src_path = Path(args.source)
-    clip = read_bvh(src_path)
+    clip = read_bvh(src_path, limits_of(args))
     if clip.num_frames == 0:
         raise UserError(f"{src_path}: the clip has no frames")
     # the performer first: its errors (units, calibration frame) name the file

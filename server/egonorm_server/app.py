@@ -41,8 +41,9 @@ from .config import (
     VmcOutputConfig,
     is_loopback,
 )
-from .errors import ConfigError
+from .errors import ConfigError, os_error_as
 from .httpd import AvatarFile, HttpRoutes
+from .ingest._bounds import FrameBounds
 from .ingest.adapters import BvhReplaySource, Decoder, SerialSource, UdpSource
 from .ingest.axis import AxisBinaryDecoder, AxisStringDecoder
 from .ingest.bvhlines import BvhLinesDecoder
@@ -53,7 +54,7 @@ from .outputs import BvhRecorder, VmcSender, calibration_origin
 from .pipeline import PerformerRuntime, Pipeline, performer_stream
 from .protocol import avatar_info, encode_hello, performer_info
 from .source_watch import watch
-from .tasks import cancel_and_wait
+from .tasks import cancel_and_wait, close_server
 
 log = logging.getLogger("egonorm.app")
 
@@ -90,7 +91,7 @@ class App:
         self.clock = clock
         self.sleep = sleep
         self.metrics = Metrics()
-        self.hub = Hub(self.metrics, clock)
+        self.hub = Hub(self.metrics, clock, config.server.max_clients)
         self.pipeline: Pipeline | None = None
         self.server: Server | None = None
         self.routes: HttpRoutes | None = None
@@ -115,8 +116,17 @@ class App:
                                  if config.path is not None else None)
 
     # ------------------------------------------------------------------ building
+    def _key(self, key: str, p: PerformerConfig | None = None) -> str:
+        """``"<config file>: <key>"`` (the key ``performers[i].<key>`` for performer ``p``)."""
+        i = None if p is None else self.config.performers.index(p)
+        return f"{self.config.path or '<config>'}: {key if p is None else f'performers[{i}].{key}'}"
+
+    def _read_bvh(self, path: Path, key: str) -> BvhClip:  # within the configured limits
+        with os_error_as(f"{key}: cannot read {path}"):
+            return read_bvh(path, self.config.server.bvh_limits)
+
     def _load_performer(self, p: PerformerConfig) -> Character:
-        clip = read_bvh(p.skeleton)
+        clip = self._read_bvh(p.skeleton, self._key("skeleton", p))
         self._clips[p.name] = clip
         base = performer_from_clip(clip, p.units, p.calibration_frame, name=p.name)
         if p.body is not None:
@@ -186,13 +196,14 @@ class App:
         self.hub.set_hello(encode_hello(avatars, performers, self.clock()), streams, resend)
 
     def _outputs(self) -> None:
-        for o in self.config.outputs:
+        for i, o in enumerate(self.config.outputs):
             a = next(x for x in self.config.avatars if x.name == o.avatar)
             ch = self._avatars[a.name]
             if isinstance(o, BvhOutputConfig):
                 clip = self._clips[a.performer]
-                self.recorders.append(BvhRecorder(a.name, ch, o.path, clip.frame_time,
-                                                  clip.frame_time_text))
+                with os_error_as(f"{self._key(f'outputs[{i}].path')}: cannot create {o.path}"):
+                    self.recorders.append(BvhRecorder(a.name, ch, o.path, clip.frame_time,
+                                                      clip.frame_time_text))
             elif isinstance(o, VmcOutputConfig):
                 sender = VmcSender(a.name, ch, o.host, o.port, self.metrics, self.clock,
                                    o.max_datagram)
@@ -239,6 +250,7 @@ class App:
 
     async def _start_sources(self, pipeline: Pipeline) -> None:
         stale = self.config.server.stale_after_s
+        bounds = FrameBounds(self.config.server.max_position_m)
         for p in self.config.performers:
             name = p.name
 
@@ -251,17 +263,19 @@ class App:
                 motion = self._replay_motion(p, s)
                 src = BvhReplaySource(motion, on_frame=on_frame, performer=name, rate=s.rate,
                                       loop=s.loop, clock=self.clock, sleep=self.sleep,
-                                      stale_after=stale)
+                                      stale_after=stale, bounds=bounds)
                 self._tasks.append(asyncio.create_task(src.run(), name=f"replay-{name}"))
             elif isinstance(s, UdpSourceConfig):
                 src = UdpSource(self._decoder(p, s.format, False), on_frame=on_frame,
                                 host=s.host, port=s.port, clock=self.clock, performer=name,
-                                stale_after=stale, name=f"udp:{name}")
-                self.source_addresses[name] = await src.start()
+                                stale_after=stale, name=f"udp:{name}", bounds=bounds)
+                with os_error_as(f"{self._key('source', p)}: cannot listen on udp "
+                                 f"{s.host}:{s.port}"):
+                    self.source_addresses[name] = await src.start()
             elif isinstance(s, SerialSourceConfig):
                 src = SerialSource(self._decoder(p, s.format, True), s.device,
                                    on_frame=on_frame, baudrate=s.baud, clock=self.clock,
-                                   performer=name, stale_after=stale)
+                                   performer=name, stale_after=stale, bounds=bounds)
                 src.start(asyncio.get_running_loop())
             self.sources[name] = src
             self.metrics.source_stale.set_function(_stale_reader(src), name)
@@ -269,7 +283,8 @@ class App:
         self._tasks.append(asyncio.create_task(watch(self.sources), name="source-watch"))
 
     def _replay_motion(self, p: PerformerConfig, s: ReplaySourceConfig) -> Motion:
-        clip = self._clips[p.name] if s.file == p.skeleton else read_bvh(s.file)
+        clip = (self._clips[p.name] if s.file == p.skeleton
+                else self._read_bvh(s.file, self._key("source.file", p)))
         motion, _, _ = clip_to_motion(clip, p.units)
         if motion.skeleton.names != self._base[p.name].skeleton.names:
             raise ConfigError(f"performer {p.name}: the replayed file {s.file} has other "
@@ -298,19 +313,25 @@ class App:
         self.pipeline.frame_done = [self.hub.flush]
         self.hub.flush_each_frame = True
         loopback_only = srv.token is None
-        if loopback_only and self.config.path is not None:
-            path = calib.token_path(self.config.path)
-            if calib.write_token_file(path, self.control_token):
-                self.token_file = path
         self.routes = HttpRoutes(web_root=srv.web_root, metrics=self.metrics,
                                  health=self.health, control=self.calibrate,
                                  control_body=self.calibrate_body, host=srv.host,
                                  ws_token=srv.token, control_token=self.control_token,
                                  control_loopback_only=loopback_only,
                                  allowed_origins=srv.allowed_origins,
-                                 avatar_files=self._avatar_files())
-        self.server = await start_server(self.hub, srv.host, srv.port, srv.max_message_bytes,
-                                         self.routes.process_request)
+                                 avatar_files=self._avatar_files(),
+                                 allowed_hosts=srv.allowed_hosts,
+                                 max_clients=srv.max_clients,
+                                 clients=lambda: len(self.hub.clients))
+        with os_error_as(f"cannot listen on {srv.host}:{srv.port} (WebSocket and HTTP, "
+                         "server.port)"):
+            self.server = await start_server(self.hub, srv.host, srv.port,
+                                             srv.max_message_bytes, self.routes.process_request)
+        # only a listening server writes it (a second one that cannot bind leaves it alone)
+        if loopback_only and self.config.path is not None:
+            path = calib.token_path(self.config.path)
+            if calib.write_token_file(path, self.control_token):
+                self.token_file = path
         self.port = int(next(iter(self.server.sockets)).getsockname()[1])
         self.routes.set_port(self.port)
         self.pipeline.start()
@@ -340,11 +361,10 @@ class App:
         for v in self.vmc:
             v.close()
         if self.server is not None:
-            self.server.close()
-            await self.server.wait_closed()
+            await close_server(self.server)
             self.server = None
         if self.token_file is not None:
-            self.token_file.unlink(missing_ok=True)
+            calib.remove_token_file(self.token_file, self.control_token)
             self.token_file = None
 
     # ------------------------------------------------------------------ control

@@ -206,9 +206,10 @@ class Hub:
     Args:
         metrics: counters and histograms.
         clock: server monotonic clock [s] (``t_send``).
+        max_clients: clients served at once (see :attr:`max_clients`).
     """
 
-    def __init__(self, metrics: Metrics, clock: Clock) -> None:
+    def __init__(self, metrics: Metrics, clock: Clock, max_clients: int = 64) -> None:
         self.metrics = metrics
         self.clock = clock
         self.clients: set[ClientSession] = set()
@@ -217,6 +218,9 @@ class Hub:
         self.flush_each_frame = False
         self.hello = b""
         self.streams: frozenset[str] = frozenset()
+        #: clients served at once; the HTTP check refuses beyond it with 503, and a
+        #: handshake that raced past that check is closed here (1013, try again later)
+        self.max_clients = max_clients
         self._ids = itertools.count(1)
 
     def set_hello(self, hello: bytes, streams: Iterable[str], resend: bool = False) -> None:
@@ -252,6 +256,10 @@ class Hub:
     async def handler(self, ws: ServerConnection) -> None:
         """The websockets connection handler (after the HTTP checks of ``process_request``)."""
         remote = ws.remote_address
+        if len(self.clients) >= self.max_clients:
+            self.metrics.refused.inc("max_clients")
+            await ws.close(1013, "server full (max_clients)")
+            return
         session = ClientSession(next(self._ids), f"{remote[0]}:{remote[1]}" if remote else "?",
                                 self.metrics, self.clock)
         session.connection = ws

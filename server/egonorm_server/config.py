@@ -14,15 +14,16 @@ clip wherever egonorm is installed.
 Security-relevant defaults: bind ``127.0.0.1``; a non-loopback bind needs a token of at least
 :data:`MIN_TOKEN_LENGTH` characters (``[server] token`` or the environment variable
 ``EGONORM_TOKEN``, which wins over the file); browser ``Origin`` headers outside
-``allowed_origins`` (plus the server's own address) are refused; message, datagram and line
-sizes are capped.
+``allowed_origins`` (plus the server's own address) are refused; on a loopback bind a ``Host``
+header that does not name the server is refused (DNS rebinding); message, datagram and line
+sizes, WebSocket clients (``max_clients``), positions (``max_position_m``) and the BVH files
+read (``max_bvh_*``) are capped; every number is checked for type, finiteness and range.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import importlib.resources
-import ipaddress
 import math
 import os
 import tomllib
@@ -35,21 +36,26 @@ from egonorm_core.methods import DEFAULT_METHOD, METHODS, MethodSettings
 
 from .config_reader import REQUIRED as _REQUIRED
 from .config_reader import Reader as _Reader
+from .config_server import MIN_TOKEN_LENGTH as MIN_TOKEN_LENGTH
+from .config_server import RETARGET_PLACES as RETARGET_PLACES
+from .config_server import TOKEN_ENV as TOKEN_ENV
+from .config_server import ServerConfig as ServerConfig
+from .config_server import check_bind as check_bind
+from .config_server import is_loopback as is_loopback
+from .config_server import server_section
+from .config_settings import method_settings, settings_reader
 from .errors import ConfigError
 from .paths import project_root
 
-#: Environment variable holding the access token (overrides ``[server] token``).
-TOKEN_ENV = "EGONORM_TOKEN"
-#: Shortest accepted token.
-MIN_TOKEN_LENGTH = 16
 #: Prefix of avatar stream names that carry a performer's own pose.
 PERFORMER_PREFIX = "performer:"
 
 UDP_FORMATS: tuple[str, ...] = ("native", "axis-bin", "axis-str", "vmc")
 SERIAL_FORMATS: tuple[str, ...] = ("bvhlines", "axis-str", "axis-bin")
-RETARGET_PLACES: tuple[str, ...] = ("auto", "loop", "thread")
 VMC_DEFAULT_PORT = 39539
 VMC_ORIGINS: tuple[str, ...] = ("calibration", "world")
+#: Replay speed factors accepted.
+MIN_REPLAY_RATE, MAX_REPLAY_RATE = 0.01, 100.0
 
 
 def repo_root() -> Path:
@@ -74,42 +80,11 @@ def bundled_skeleton(fmt: str) -> Path | None:
 
 
 @dataclass(frozen=True, slots=True)
-class ServerConfig:
-    """``[server]``.
-
-    Attributes:
-        host: bind address (default ``127.0.0.1``).
-        port: TCP port of WebSocket + HTTP (default 8765; 0 picks a free one).
-        token: access token, required when ``host`` is not loopback (None otherwise allowed).
-        allowed_origins: browser origins accepted besides the server's own address
-            (e.g. ``"http://studio.local:8765"``); a connection without Origin (a non-browser
-            client) is always accepted (it still needs the token off loopback).
-        max_message_bytes: largest WebSocket message a client may send (bigger: closed, 1009).
-        max_datagram_bytes: largest UDP datagram decoded (bigger: dropped and counted).
-        max_line_bytes: longest serial/text line decoded.
-        stale_after_s: a source with no frame for this long is reported stale [s].
-        retarget_place: where retargeting runs: ``"auto"`` (measured at warm-up), ``"loop"``
-            or ``"thread"`` (see :mod:`egonorm_server.pipeline`).
-        web_root: directory of the browser viewer (default ``clients/web`` of the checkout).
-    """
-
-    host: str = "127.0.0.1"
-    port: int = 8765
-    token: str | None = None
-    allowed_origins: tuple[str, ...] = ()
-    max_message_bytes: int = 65536
-    max_datagram_bytes: int = 65507
-    max_line_bytes: int = 65536
-    stale_after_s: float = 1.0
-    retarget_place: str = "auto"
-    web_root: Path = field(default_factory=lambda: repo_root() / "clients" / "web")
-
-
-@dataclass(frozen=True, slots=True)
 class ReplaySourceConfig:
     """``source = {type = "replay", file, rate, loop}``: replay a BVH clip in real time.
 
-    ``rate`` is a speed factor (1.0 = the clip's own frame rate, 2.0 twice as fast).
+    ``rate`` is a speed factor (1.0 = the clip's own frame rate, 2.0 twice as fast),
+    :data:`MIN_REPLAY_RATE` to :data:`MAX_REPLAY_RATE`.
     """
 
     file: Path
@@ -242,28 +217,6 @@ class Config:
 
 # ----------------------------------------------------------------------------- helpers
 
-def is_loopback(host: str) -> bool:
-    """True for ``localhost`` and loopback IP literals (``127.x.y.z``, ``::1``)."""
-    if host.lower() == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host.strip("[]")).is_loopback
-    except ValueError:
-        return False
-
-
-def check_bind(server: ServerConfig, where: str) -> None:
-    """Refuse a non-loopback bind without a token (and any token that is too short)."""
-    if server.token is not None and len(server.token) < MIN_TOKEN_LENGTH:
-        raise ConfigError(f"{where}: server.token: expected at least {MIN_TOKEN_LENGTH} "
-                          f"characters, got {len(server.token)}")
-    if not is_loopback(server.host) and not server.token:
-        raise ConfigError(
-            f"{where}: server.host: {server.host!r} is not a loopback address, so a token is "
-            f"required: set server.token or the environment variable {TOKEN_ENV} (at least "
-            f"{MIN_TOKEN_LENGTH} characters)")
-
-
 def resolve_path(value: str, base_dir: Path) -> Path:
     """A configured path: ``package:<pkg>/<file>`` inside an installed package, an absolute
     path as is, anything else relative to ``base_dir``."""
@@ -283,35 +236,12 @@ def resolve_path(value: str, base_dir: Path) -> Path:
 
 # ----------------------------------------------------------------------------- sections
 
-def _server(r: _Reader, base_dir: Path, env: Mapping[str, str]) -> ServerConfig:
-    d = ServerConfig()
-    token = env.get(TOKEN_ENV) or r.get("token", None)
-    if token is not None and (not isinstance(token, str) or not token):
-        raise r.fail("token", "a non-empty string", token)
-    origins = r.get("allowed_origins", [])
-    if not isinstance(origins, list) or not all(isinstance(o, str) and o for o in origins):
-        raise r.fail("allowed_origins", "an array of origin strings like "
-                     "'http://host:8765'", origins)
-    srv = ServerConfig(
-        host=r.string("host", d.host),
-        port=r.integer("port", d.port, 0, 65535),
-        token=token,
-        allowed_origins=tuple(o.rstrip("/").lower() for o in origins),
-        max_message_bytes=r.integer("max_message_bytes", d.max_message_bytes, 256, 2**26),
-        max_datagram_bytes=r.integer("max_datagram_bytes", d.max_datagram_bytes, 64, 65507),
-        max_line_bytes=r.integer("max_line_bytes", d.max_line_bytes, 64, 2**24),
-        stale_after_s=r.number("stale_after_s", d.stale_after_s),
-        retarget_place=r.string("retarget_place", d.retarget_place, RETARGET_PLACES),
-        web_root=r.path("web_root", base_dir, resolve_path, d.web_root),
-    )
-    return srv
-
-
 def _source(r: _Reader, base_dir: Path) -> SourceConfig:
     kind = r.get("type")
     if kind == "replay":
         r = _Reader(r.where, r.table, r.keypath, ("type", "file", "rate", "loop"))
-        return ReplaySourceConfig(r.path("file", base_dir, resolve_path), r.number("rate", 1.0),
+        return ReplaySourceConfig(r.path("file", base_dir, resolve_path),
+                                  r.number("rate", 1.0, lo=MIN_REPLAY_RATE, hi=MAX_REPLAY_RATE),
                                   r.boolean("loop", True))
     if kind == "udp":
         r = _Reader(r.where, r.table, r.keypath, ("type", "host", "port", "format"))
@@ -335,13 +265,16 @@ def _performer(r: _Reader, base_dir: Path) -> PerformerConfig:
     default_skel = src.file if isinstance(src, ReplaySourceConfig) else (implied or _REQUIRED)
     skeleton = r.path("skeleton", base_dir, resolve_path, default_skel)
     cf = r.get("calibration_frame", "auto")
-    if isinstance(cf, bool) or not ((isinstance(cf, int) and cf >= 0) or cf in ("auto", "rest")):
-        raise r.fail("calibration_frame", "a frame index >= 0, 'auto' or 'rest'", cf)
+    if isinstance(cf, bool) or not ((isinstance(cf, int) and 0 <= cf < 2**31)
+                                    or cf in ("auto", "rest")):
+        raise r.fail("calibration_frame", "a frame index in 0..2147483647, 'auto' or 'rest'",
+                     cf)
     units = r.get("units", "auto")
     if isinstance(units, bool) or not isinstance(units, str | int | float) or (
             isinstance(units, str) and units not in ("auto", "m", "cm", "mm", "inch")) or (
-            not isinstance(units, str) and not (math.isfinite(units) and units > 0)):
-        raise r.fail("units", "'auto', 'm', 'cm', 'mm', 'inch' or metres per file unit", units)
+            not isinstance(units, str) and not (math.isfinite(units) and 1e-6 <= units <= 1e3)):
+        raise r.fail("units", "'auto', 'm', 'cm', 'mm', 'inch' or metres per file unit in "
+                     "[1e-06, 1000]", units)
     body = r.path("body", base_dir, resolve_path) if "body" in r.table else None
     return PerformerConfig(name, skeleton, cf, units if isinstance(units, str) else float(units),
                            src, body)
@@ -373,10 +306,7 @@ def _avatar(r: _Reader, base_dir: Path, performers: list[str]) -> AvatarConfig:
     raw = r.get("settings", {})
     if not isinstance(raw, dict):
         raise r.fail("settings", "a table of method settings", raw)
-    try:
-        settings = MethodSettings.from_mapping(raw)
-    except (TypeError, ValueError) as e:
-        raise r.fail("settings", f"valid method settings ({e})") from None
+    settings = method_settings(settings_reader(r.where, r._key("settings"), raw))
     return AvatarConfig(name, spec, method, performer, settings)
 
 
@@ -424,8 +354,9 @@ def parse_config(doc: Mapping[str, Any], where: str = "<config>",
     """
     base = base_dir if base_dir is not None else Path.cwd()
     top = _Reader(where, doc, "", ("server", "performers", "avatars", "outputs"))
-    server = _server(top.sub("server", tuple(f.name for f in dataclasses.fields(ServerConfig)),
-                             {}), base, os.environ if env is None else env)
+    keys = tuple(f.name for f in dataclasses.fields(ServerConfig))
+    server = server_section(top.sub("server", keys, {}), base,
+                            os.environ if env is None else env, resolve_path)
     check_bind(server, where)
     performers = []
     for i, t in enumerate(top.tables("performers")):
@@ -464,5 +395,11 @@ def load_config(path: str | os.PathLike[str], env: Mapping[str, str] | None = No
         raise ConfigError(f"{path}: is a directory, expected a TOML file") from None
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{path}: invalid TOML: {e}") from None
+    except UnicodeDecodeError as e:
+        raise ConfigError(f"{path}: expected UTF-8 text (TOML), got byte "
+                          f"0x{e.object[e.start]:02x} at offset {e.start}") from None
+    except OSError as e:
+        raise ConfigError(f"{path}: cannot read the configuration: "
+                          f"{e.strerror or e}") from None
     cfg = parse_config(doc, str(p), p.parent, env)
     return dataclasses.replace(cfg, path=p)

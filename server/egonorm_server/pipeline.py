@@ -57,6 +57,7 @@ from .tasks import cancel_and_wait
 
 log = logging.getLogger("egonorm.pipeline")
 
+_F32_MAX = float(np.finfo(np.float32).max)
 #: A sequence number this far behind the last accepted one means the sender restarted.
 SEQ_RESET_GAP = 1000
 #: Steps costing more than this per frame (all avatars of a performer) go to a thread [s]:
@@ -91,6 +92,14 @@ class StreamPose:
     translations: NDArray[np.float64]
     world_rotations: NDArray[np.float64]
     world_positions: NDArray[np.float64]
+
+
+def pose_is_finite(pose: StreamPose) -> bool:
+    """Whether every number of the pose is finite as the float32 clients receive (NaN
+    fails the comparison)."""
+    return all(-_F32_MAX < float(a.min(initial=0.0)) and float(a.max(initial=0.0)) < _F32_MAX
+               for a in (pose.rotations, pose.translations, pose.world_rotations,
+                         pose.world_positions))
 
 
 def performer_stream(name: str) -> str:
@@ -345,6 +354,9 @@ class Pipeline:
                 log.warning("performer %s: %s", rt.name, e)
                 continue
             m.stage.observe(self.clock() - t0, "retarget")
+            if not all(map(pose_is_finite, poses)):  # never a NaN/inf to a client or output
+                m.frames_dropped.inc("nonfinite_pose")
+                continue
             rt.last_frame, rt.last_seq = frame, seq
             for pose in poses:
                 m.frames_out.inc(pose.stream)
