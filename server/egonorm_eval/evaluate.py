@@ -33,7 +33,6 @@ from egonorm_core.character import Character, proportions_of
 from egonorm_core.fk import forward
 from egonorm_core.methods import MethodSettings
 from egonorm_core.metrics import (
-    GROUP_NAMES,
     MetricSettings,
     PerformerFrames,
     PosedBody,
@@ -46,6 +45,8 @@ from egonorm_core.metrics import (
 )
 from egonorm_core.retarget import Retargeter
 from egonorm_core.skeleton import Motion
+
+from .report_md import COLUMNS, fmt, render
 
 CONTACT_KINDS = ("contact", "near")
 #: Avatars whose height-normalised proportions differ at least this much count as "different".
@@ -355,145 +356,6 @@ def _jsonable(x: Any) -> Any:
     if isinstance(x, float | np.floating):
         return float(x) if math.isfinite(x) else None
     return x
-
-
-# ------------------------------------------------------------------------------ markdown
-
-#: Table columns: header, JSON key, scale, decimals (None: integer).
-COLUMNS: tuple[tuple[str, str, float, int | None], ...] = (
-    ("contacts", "contact_instances", 1.0, None),
-    ("recall", "contact_recall", 1.0, 3),
-    ("false-contact frames", "false_contact_frames", 1.0, None),
-    ("false-contact rate", "false_contact_rate", 1.0, 3),
-    ("pen. mean (cm)", "penetration_mean_m", 100.0, 2),
-    ("pen. p95 (cm)", "penetration_p95_m", 100.0, 2),
-    ("pen. excess (cm)", "penetration_excess_mean_m", 100.0, 2),
-    ("pen. mean (% h)", "penetration_pct_height", 1.0, 2),
-    ("frames > 1 cm", "penetration_share", 1.0, 3),
-    ("proximity err.", "proximity_error", 1.0, 4),
-    ("jerk ratio", "jerk_ratio", 1.0, 2),
-    ("fidelity (deg)", "fidelity_deg", 1.0, 1),
-)
-
-
-def fmt(value: Any, scale: float = 1.0, digits: int | None = 3) -> str:
-    """A table cell: ``n/a`` for None/NaN, an integer, or a fixed-point number."""
-    if value is None or (isinstance(value, float) and not math.isfinite(value)):
-        return "n/a"
-    if digits is None:
-        return str(int(value))
-    return f"{float(value) * scale:.{digits}f}"
-
-
-def _table(head: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
-    out = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    return out + ["| " + " | ".join(r) + " |" for r in rows] + [""]
-
-
-def _cells(s: Mapping[str, Any]) -> list[str]:
-    return [fmt(s.get(key), scale, d) for _, key, scale, d in COLUMNS]
-
-
-def _method_table(doc: Mapping[str, Any], group: str) -> list[str]:
-    rows = [[m, fmt(s.get("runs", 0), digits=None), fmt(s["frames"], digits=None), *_cells(s)]
-            for m, s in doc["groups"][group].items()]
-    perf = doc["performer_totals"].get(group)
-    if perf and perf.get("frames"):
-        rows.append(["performer (own body)", fmt(perf.get("runs", 0), digits=None),
-                     fmt(perf["frames"], digits=None), *_cells(perf)])
-    return _table(["method", "runs", "frames", *[c[0] for c in COLUMNS]], rows)
-
-
-def render(doc: Mapping[str, Any]) -> str:
-    """The markdown report of a document from :func:`build_document`."""
-    ms, st, mt = doc["methods"], doc["settings"], doc["metric_settings"]
-    L = ["# egonorm evaluation report", "", "Reproduce with:", "", "```",
-         doc["command"] or "egonorm evaluate", "```", "",
-         f"{doc['clip_note']}. Generated {doc['generated']} from code `{doc['code']}` in "
-         f"{doc.get('runtime_s', 0)} s. "
-         "Every number below is also in `report.json`.", "", "## Settings", "",
-         "- method settings (every method that reads them): "
-         + ", ".join(f"`{k}={v}`" for k, v in st.items()),
-         f"- contact: hand surface within delta = {mt['contact_distance_m'] * 100:g} cm x "
-         f"height / {mt['reference_height_m']:g} m of a region, on each body's own model; "
-         f"proximity band {mt['proximity_band']:g} x height; penetration threshold "
-         f"{mt['penetration_threshold_m'] * 100:g} cm; forearm/shin sampled at "
-         f"{', '.join(f'{t:g}' for t in mt['limb_samples'])}; 'pen. excess' is the "
-         "intrusion beyond the performer's own in the same frame (scaled by height), a "
-         "diagnostic: the crude body models make the performer intrude too",
-         f"- frames: max {doc['max_frames'] or 'all'} per clip (stride >= {doc['stride']}; "
-         "the stride per clip is in the clip table); retargeting is per frame, so a stride "
-         "changes no frame's pose; jerk ratios compare avatar and performer on the same "
-         "frames (a wrong header frame time cancels exactly)", ""]
-    if doc["targets"]:
-        L += ["## Targets", "", f"On {doc['group_descriptions']['contact_shape20']} and on "
-              "the controls.", ""]
-        L += _table(["target", "measure", "value", "bound", "result"], [
-            [t["target"], t["measure"], fmt(t["value"], digits=3), fmt(t["bound"], digits=2),
-             {True: "met", False: "**missed**", None: "n/a"}[t["pass"]]]
-            for t in doc["targets"]])
-    for g in ("all", "contact_shape20", "contact", "controls"):
-        title = "Totals per method" if g == "all" else "Group"
-        L += [f"## {title}: {doc['group_descriptions'][g]}", ""] + _method_table(doc, g)
-    grp = doc["groups"]["contact_shape20"]
-    if ms and grp[ms[0]].get("frames"):
-        L += ["## Recall per region (contact clips, avatars >= 20 % different)", "",
-              "Performer contact instances (frame x hand) and the share each method keeps.", ""]
-        rows = [[r, fmt(grp[ms[0]]["regions"][r][0], digits=None),
-                 *[fmt(grp[m]["regions"][r][1] / grp[m]["regions"][r][0], digits=3)
-                   if grp[m]["regions"][r][0] else "n/a" for m in ms]] for r in GROUP_NAMES]
-        L += _table(["region", "performer contacts", *ms], rows)
-    for name, what in (("per_avatar_contact", "contact clips"),
-                       ("per_avatar_controls", "controls")):
-        rows = [[a, m, fmt(s["frames"], digits=None), *_cells(s)]
-                for a, per in doc["groups"][name].items() for m, s in per.items()
-                if s["frames"]]
-        if rows:
-            L += [f"## Per avatar, {what}", ""]
-            L += _table(["avatar", "method", "frames", *[c[0] for c in COLUMNS]], rows)
-    L += [f"![{f}]({f})" for f in doc.get("figures", [])] + [""]
-    L += _sweep(doc) + _clips(doc)
-    return "\n".join(L)
-
-
-def _sweep(doc: Mapping[str, Any]) -> list[str]:
-    if not doc.get("sweep"):
-        return []
-    L = ["## Settings sweep", ""]
-    keys = ("contact_recall", "penetration_mean_m", "proximity_error", "jerk_ratio",
-            "false_contact_rate", "fidelity_deg")
-    heads = [next(c[0] for c in COLUMNS if c[1] == k) for k in keys]
-    for g in ("contact_shape20", "contact", "controls"):
-        rows = [[", ".join(f"{k}={v}" for k, v in s["settings"].items()), m,
-                 *[fmt(s["groups"][g][m].get(k), *next((c[2], c[3]) for c in COLUMNS
-                                                      if c[1] == k)) for k in keys]]
-                for s in doc["sweep"] for m in doc["methods"] if s["groups"][g][m]["frames"]]
-        if rows:
-            L += [f"### {doc['group_descriptions'][g]}", ""]
-            L += _table(["settings", "method", *heads], rows)
-    return L
-
-
-def _clips(doc: Mapping[str, Any]) -> list[str]:
-    L = ["## Clips", ""]
-    L += _table(["clip", "kind", "frames used / total", "stride", "fps", "performer h (m)",
-                 "calibration", "units"], [
-        [c["name"], c["kind"], f"{c['frames_used']} / {c['frames_total']}", str(c["stride"]),
-         f"{c['fps']:g}", f"{c['performer_height_m']:.3f}", str(c["calibration"]), c["units"]]
-        for c in doc["clips"]])
-    shape = [[a, *[fmt(c["shape_difference"][a], digits=2) for c in doc["clips"]]]
-             for a in doc["avatars"]]
-    L += ["Height-normalised proportion difference of each avatar from each clip's performer "
-          "(max over limb segments, shoulder/hip width and chest depth):", ""]
-    L += _table(["avatar", *[c["name"] for c in doc["clips"]]], shape)
-    for c in doc["clips"]:
-        L += [f"### {c['name']} ({c['kind']})", "", c["description"] or "", ""]
-        L += [f"![{f}]({f})" for f in c.get("figures", [])] + [""]
-        rows = [["performer", "(own body)", "-", *_cells(c["performer"])]]
-        rows += [[r["avatar"], r["method"], fmt(c["shape_difference"][r["avatar"]], digits=2),
-                  *_cells(r)] for r in c["runs"]]
-        L += _table(["avatar", "method", "shape diff.", *[x[0] for x in COLUMNS]], rows)
-    return L
 
 
 __all__ = ["ClipSpec", "EvalOptions", "ClipData", "evaluate", "build_document", "targets",
