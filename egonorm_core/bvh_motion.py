@@ -151,10 +151,10 @@ def motion_to_clip(motion: Motion, scale: float = 1.0, orders: Sequence[str] | N
 
     Returns:
         A clip whose root has ``Xposition Yposition Zposition`` + 3 rotation channels and
-        a zero OFFSET; other non-End-Site joints have 3 rotation channels and OFFSET
-        ``skeleton.offsets / scale``, except a joint whose translation differs from its
-        offset in some frame (beyond 1e-12 relative), which gets 6 channels and a zero
-        OFFSET. End Sites keep their offsets (their rotations and translations are not
+        a zero OFFSET; other non-End-Site joints have 3 rotation channels and as OFFSET
+        their translation, which is the same in every frame (within 1e-9 relative; the
+        skeleton's offset when there are no frames), except a joint whose translation
+        changes between frames, which gets 6 channels and a zero OFFSET. End Sites keep their offsets (their rotations and translations are not
         stored). Angles are in degrees.
     """
     if not (math.isfinite(scale) and scale > 0):
@@ -179,12 +179,18 @@ def motion_to_clip(motion: Motion, scale: float = 1.0, orders: Sequence[str] | N
                              f"of XYZ, got {orders[j]!r}")
         rot = tuple(f"{a}rotation" for a in order)
         t = trans[:, j]
-        tol = 1e-12 * max(float(np.abs(offsets[j]).max()), float(np.abs(t).max(initial=0.0)))
-        if j == 0 or bool(np.any(np.abs(t - offsets[j]) > tol)):
+        tol = 1e-9 * max(float(np.abs(offsets[j]).max()), float(np.abs(t).max(initial=0.0)))
+        constant = nf > 0 and bool(np.all(np.abs(t - t[0]) <= tol))
+        if j == 0 or not constant:
             channels.append(("Xposition", "Yposition", "Zposition") + rot)
             offsets[j] = 0.0
             columns.append(t)
         else:
+            # a translation that never changes is the joint's OFFSET (a rig that keeps its
+            # bone lengths in position channels, e.g. Bandai Namco's, reads back as a rig
+            # with real offsets: every reader agrees on it, and the humanoid map finds it)
+            if nf > 0:
+                offsets[j] = t[0]
             channels.append(rot)
         columns.append(np.degrees(quat.to_euler(motion.rotations[:, j], order)))
     values = np.concatenate(columns, axis=1) if columns else np.zeros((nf, 0))
