@@ -154,8 +154,9 @@ def motion_to_clip(motion: Motion, scale: float = 1.0, orders: Sequence[str] | N
         a zero OFFSET; other non-End-Site joints have 3 rotation channels and as OFFSET
         their translation, which is the same in every frame (within 1e-9 relative; the
         skeleton's offset when there are no frames), except a joint whose translation
-        changes between frames, which gets 6 channels and a zero OFFSET. End Sites keep their offsets (their rotations and translations are not
-        stored). Angles are in degrees.
+        changes between frames, which gets 6 channels and a zero OFFSET. End Sites keep
+        their offsets (their rotations and translations are not stored). Angles are in
+        degrees.
     """
     if not (math.isfinite(scale) and scale > 0):
         raise ValueError(f"scale must be positive metres per file unit, got {scale!r}")
