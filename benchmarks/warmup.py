@@ -8,7 +8,7 @@ argument types, which are the same for every performer and character, so one per
 
 - every retargeting method's ``Retargeter.step`` (``warmup()``, as the server does at start);
 - what the ``hello`` message computes (rest-pose FK and body vertices of each character);
-- the ingest decoders' Euler-row kernel (one Axis Neuron binary packet).
+- the ingest decoders' kernels (one Axis Neuron binary packet, one native frame).
 
 ``--require-cache`` exits with status 1 when ``NUMBA_CACHE_DIR`` is unset or holds no cache
 files afterwards (a build step must not silently bake an empty cache). numba keys cache
@@ -30,6 +30,7 @@ import numpy as np
 from egonorm_server.characters import load_character, performer_from_clip
 from egonorm_server.config import resolve_path
 from egonorm_server.ingest.axis import AxisBinaryDecoder, AxisLayout, encode_axis_binary
+from egonorm_server.ingest.native import NativeDecoder, encode_frame
 from egonorm_server.protocol import character_info
 
 from egonorm_core.bvh import read_bvh
@@ -71,6 +72,12 @@ def warm() -> dict[str, float]:
     packet = encode_axis_binary(layout, rot, layout.skeleton.offsets.copy())
     if len(AxisBinaryDecoder(layout.skeleton).feed(packet)) != 1:
         raise RuntimeError("the Axis Neuron warm-up packet did not decode to one frame")
+    sk = perf.skeleton
+    for with_trans in (False, True):
+        native = encode_frame("warmup", sk, perf.rest_rotations, perf.rest_translations,
+                              include_translations=with_trans)
+        if len(NativeDecoder({"warmup": sk}).feed(native)) != 1:
+            raise RuntimeError("the native warm-up frame did not decode to one frame")
     times["ingest_s"] = time.perf_counter() - t
     times["total_s"] = time.perf_counter() - t0
     return times

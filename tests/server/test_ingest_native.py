@@ -217,3 +217,67 @@ def test_arbitrary_maps_never_raise(msg: dict[str, object]) -> None:
     dec = NativeDecoder({"a": axis_skeleton()})
     dec.feed(msgpack.packb(msg, use_bin_type=True))
     assert dec.stats.decode_errors.get("internal", 0) == 0
+
+
+def _reference_decode(skel: Skeleton, rot: NDArray[np.float32], pos: NDArray[np.float32],
+                      trans: NDArray[np.float32] | None) -> tuple[NDArray[np.float64],
+                                                                   NDArray[np.float64]]:
+    """The frame arrays by plain numpy (the format's definition in docs/protocol.md)."""
+    from egonorm_server.ingest._channels import channel_joints
+
+    idx = channel_joints(skel)
+    q = rot.astype(np.float64).reshape(-1, 4)
+    r = np.zeros((skel.num_joints, 4))
+    r[:, 0] = 1.0
+    r[idx] = q / np.linalg.norm(q, axis=1)[:, None]
+    t = skel.offsets.copy()
+    if trans is not None:
+        t[idx] = trans.astype(np.float64).reshape(-1, 3)
+    t[0] = pos.astype(np.float64)
+    return r, t
+
+
+@pytest.mark.parametrize("with_trans", [False, True])
+def test_decode_kernel_matches_a_numpy_reference(cmu: Skeleton, with_trans: bool) -> None:
+    from egonorm_server.ingest._channels import channel_joints
+
+    n = channel_joints(cmu).size
+    rng = np.random.default_rng(7)
+    dec = NativeDecoder({"a": cmu})
+    for _ in range(20):
+        rot = rng.normal(size=4 * n).astype("<f4")  # not normalised: the decoder does it
+        pos = rng.uniform(-2, 2, 3).astype("<f4")
+        trans = rng.uniform(-0.5, 0.5, 3 * n).astype("<f4") if with_trans else None
+        msg = {"v": 1, "type": "frame", "performer": "a", "rot": rot.tobytes(),
+               "pos": pos.tobytes()}
+        if trans is not None:
+            msg["trans"] = trans.tobytes()
+        f = dec.feed(msgpack.packb(msg, use_bin_type=True))[0]
+        r, t = _reference_decode(cmu, rot, pos, trans)
+        np.testing.assert_allclose(f.rotations, r, rtol=0, atol=1e-15)
+        np.testing.assert_array_equal(f.translations, t)
+        assert f.rotations.flags.c_contiguous and f.rotations.dtype == np.float64
+
+
+def test_decoded_frames_own_their_arrays(cmu: Skeleton) -> None:
+    """Frames sit in the latest-frame slot while the next datagram is decoded."""
+    r1, t1 = random_pose(cmu, 1)
+    r2, t2 = random_pose(cmu, 2)
+    dec = NativeDecoder({"a": cmu})
+    f1 = dec.feed(encode_frame("a", cmu, r1, t1))[0]
+    keep = f1.rotations.copy(), f1.translations.copy()
+    dec.feed(encode_frame("a", cmu, r2, t2))
+    np.testing.assert_array_equal(f1.rotations, keep[0])
+    np.testing.assert_array_equal(f1.translations, keep[1])
+
+
+def test_nonfinite_trans_is_counted(cmu: Skeleton) -> None:
+    from egonorm_server.ingest._channels import channel_joints
+
+    n = channel_joints(cmu).size
+    trans = np.zeros(3 * n, "<f4")
+    trans[5] = np.nan
+    dec = NativeDecoder({"a": cmu})
+    assert dec.feed(_msg(cmu, trans=trans.tobytes())) == []
+    assert dec.stats.decode_errors == {"nonfinite": 1}
+    assert dec.stats.last_error is not None and "trans" in dec.stats.last_error

@@ -16,6 +16,7 @@ import msgpack
 import numpy as np
 from numpy.typing import NDArray
 
+from egonorm_core._jit import njit
 from egonorm_core.bvh import BvhError, motion_to_clip, write_bvh
 from egonorm_core.skeleton import Motion, Skeleton, SkeletonError
 
@@ -26,6 +27,73 @@ from ._stats import INTERNAL, NONFINITE, OVERSIZED, UNKNOWN_PERFORMER, WRONG_COU
 PROTOCOL_VERSION = 1
 #: Largest UDP payload over IPv4.
 DEFAULT_MAX_DATAGRAM = 65507
+
+
+#: decode_native_into status codes (index into _FIELDS for the non-finite field)
+_OK, _BAD_QUATERNION = 0, 4
+_FIELDS = ("", "rot", "pos", "trans")
+_NO_TRANS = np.zeros(0, dtype="<f4")
+
+
+@njit
+def decode_native_into(rot: NDArray[np.float32], pos: NDArray[np.float32],
+                       trans: NDArray[np.float32], idx: NDArray[np.intp],
+                       offsets: NDArray[np.float64], rotations: NDArray[np.float64],
+                       translations: NDArray[np.float64]) -> int:
+    """One native frame's values into the frame arrays, in one pass.
+
+    Args:
+        rot: ``4 * n`` float32, (w, x, y, z) of the ``n`` data joints ``idx``.
+        pos: 3 float32, the root position [m].
+        trans: ``3 * n`` float32 local translations of the data joints [m], or empty.
+        idx: (n,) data joint indices into the skeleton.
+        offsets: (J, 3) skeleton offsets [m].
+        rotations: (J, 4) out: normalised rotations, identity on End Sites.
+        translations: (J, 3) out: the offsets, the data joints' replaced by ``trans``
+            (when given), the root's by ``pos``.
+
+    Returns:
+        0, or 1/2/3 when ``rot``/``pos``/``trans`` holds a non-finite value, 4 when a
+        quaternion's norm is below 1e-6 (the outputs are then partly written).
+    """
+    nj = offsets.shape[0]
+    for j in range(nj):
+        rotations[j, 0] = 1.0
+        rotations[j, 1] = 0.0
+        rotations[j, 2] = 0.0
+        rotations[j, 3] = 0.0
+        translations[j, 0] = offsets[j, 0]
+        translations[j, 1] = offsets[j, 1]
+        translations[j, 2] = offsets[j, 2]
+    for k in range(idx.shape[0]):
+        w = np.float64(rot[4 * k])
+        x = np.float64(rot[4 * k + 1])
+        y = np.float64(rot[4 * k + 2])
+        z = np.float64(rot[4 * k + 3])
+        if not (np.isfinite(w) and np.isfinite(x) and np.isfinite(y) and np.isfinite(z)):
+            return 1
+        norm = np.sqrt(w * w + x * x + y * y + z * z)
+        if norm < 1e-6:
+            return _BAD_QUATERNION
+        j = idx[k]
+        rotations[j, 0] = w / norm
+        rotations[j, 1] = x / norm
+        rotations[j, 2] = y / norm
+        rotations[j, 3] = z / norm
+    if trans.shape[0] > 0:
+        for k in range(idx.shape[0]):
+            j = idx[k]
+            for c in range(3):
+                v = np.float64(trans[3 * k + c])
+                if not np.isfinite(v):
+                    return 3
+                translations[j, c] = v
+    for c in range(3):
+        v = np.float64(pos[c])
+        if not np.isfinite(v):
+            return 2
+        translations[0, c] = v
+    return _OK
 
 
 def _is_int(x: object) -> bool:
@@ -142,33 +210,32 @@ class NativeDecoder:
                 return None
         idx = self._data_joints[performer]
         n = idx.size
-        rot_v = self._floats(msg, "rot", 4 * n, performer)
-        pos_v = self._floats(msg, "pos", 3, performer)
+        rot_v = self._bytes(msg, "rot", 4 * n, performer)
+        pos_v = self._bytes(msg, "pos", 3, performer)
         if rot_v is None or pos_v is None:
             return None
-        trans_v = None
+        trans_v = _NO_TRANS
         if msg.get("trans") is not None:
-            trans_v = self._floats(msg, "trans", 3 * n, performer)
+            trans_v = self._bytes(msg, "trans", 3 * n, performer)
             if trans_v is None:
                 return None
-        q = rot_v.reshape(n, 4)
-        norm = np.linalg.norm(q, axis=1)
-        if np.any(norm < 1e-6):
+        rotations = np.empty((skel.num_joints, 4))
+        translations = np.empty((skel.num_joints, 3))
+        status = decode_native_into(rot_v, pos_v, trans_v, idx, skel.offsets, rotations,
+                                    translations)
+        if status == _BAD_QUATERNION:
             self.stats.error("bad_quaternion", f"zero quaternion in rot of {performer!r}")
             return None
-        rotations = np.zeros((skel.num_joints, 4))
-        rotations[:, 0] = 1.0
-        rotations[idx] = q / norm[:, None]
-        translations = skel.offsets.copy()
-        if trans_v is not None:
-            translations[idx] = trans_v.reshape(n, 3)
-        translations[0] = pos_v
+        if status != _OK:
+            self.stats.error(NONFINITE, f"{_FIELDS[status]} of {performer!r}")
+            return None
         self.stats.frames += 1
         return Frame(performer, seq, None if t is None else float(t), rotations, translations)
 
-    def _floats(self, msg: dict[object, object], key: str, width: int,
-                performer: str) -> NDArray[np.float64] | None:
-        """``msg[key]`` as ``width`` finite float64 values, or None (counted)."""
+    def _bytes(self, msg: dict[object, object], key: str, width: int,
+               performer: str) -> NDArray[np.float32] | None:
+        """``msg[key]`` as a zero-copy float32 view of ``width`` values, or None (counted);
+        finiteness is checked by the decode kernel."""
         raw = msg.get(key)
         if not isinstance(raw, bytes):
             self._bad(f"{key} must be bytes (float32), got {type(raw).__name__}")
@@ -177,11 +244,7 @@ class NativeDecoder:
             self.stats.error(WRONG_COUNT, f"{key}: {len(raw)} bytes, expected {4 * width} "
                                           f"({width} float32) for {performer!r}")
             return None
-        arr = np.frombuffer(raw, dtype="<f4").astype(np.float64)
-        if not np.all(np.isfinite(arr)):
-            self.stats.error(NONFINITE, f"{key} of {performer!r}")
-            return None
-        return arr
+        return np.frombuffer(raw, dtype="<f4")
 
     def _skeleton(self, msg: dict[object, object]) -> None:
         performer, text = msg.get("performer"), msg.get("bvh")
