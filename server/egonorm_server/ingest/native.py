@@ -32,7 +32,7 @@ DEFAULT_MAX_DATAGRAM = 65507
 #: decode_native_into status codes (index into _FIELDS for the non-finite field)
 _OK, _BAD_QUATERNION = 0, 4
 _FIELDS = ("", "rot", "pos", "trans")
-_NO_TRANS = np.zeros(0, dtype="<f4")
+_NO_TRANS: NDArray[np.float32] = np.zeros(0, dtype="<f4")
 
 
 @njit
@@ -214,11 +214,11 @@ class NativeDecoder:
         pos_v = self._bytes(msg, "pos", 3, performer)
         if rot_v is None or pos_v is None:
             return None
-        trans_v = _NO_TRANS
+        trans_v: NDArray[np.float32] | None = _NO_TRANS
         if msg.get("trans") is not None:
             trans_v = self._bytes(msg, "trans", 3 * n, performer)
-            if trans_v is None:
-                return None
+        if trans_v is None:
+            return None
         rotations = np.empty((skel.num_joints, 4))
         translations = np.empty((skel.num_joints, 3))
         status = decode_native_into(rot_v, pos_v, trans_v, idx, skel.offsets, rotations,
