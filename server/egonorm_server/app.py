@@ -256,7 +256,6 @@ class App:
         self._outputs()
         self.pipeline.sinks = [self.hub.publish, *self.recorders, *self.vmc]
         self.pipeline.frame_done = [self.hub.flush]
-        self.hub.flush_each_frame = True
         loopback_only = srv.token is None
         if loopback_only and self.config.path is not None:
             path = calib.token_path(self.config.path)

@@ -2,15 +2,26 @@
 
 Rules of this module (message formats: :mod:`egonorm_server.protocol`):
 
-- Each pose is encoded once per frame and stream (:func:`~.protocol.encode_pose_prefix`);
-  a client gets that prefix plus its own 9-byte ``t_send``.
-- Every client has one slot per stream and one sender task. Publishing only writes the
-  slot (O(1), never awaits); when the slot still holds an unsent pose, that pose is dropped
-  and counted (per client and as ``egonorm_frames_dropped_total{reason="client_slow"}``).
-  The sender awaits ``send`` for its own client only, so a slow client loses frames and
-  never slows the others; its memory is bounded by one pose per stream plus the
-  connection's write buffer (``write_limit``). A client that stops reading entirely is
-  closed by the keep-alive ping timeout.
+- A frame's poses are collected as they are published and fanned out once, at the frame's
+  end (:meth:`Hub.flush`, the pipeline's frame-done hook). Each pose is encoded once; the
+  frame gets one ``t_send`` (the time of the fan-out) appended to every pose, so all
+  clients get the same bytes. Clients are grouped by what they receive (subscribed streams,
+  bundles or not): each group's message(s) and WebSocket frame(s) are built once, and the
+  per-client cost is the write.
+- Every client has one slot per message key (a stream, or a bundle's streams) and one
+  sender task. While its connection takes writes without waiting (buffer below
+  ``write_limit``, nothing pending) the fan-out writes the prepared frame to the transport
+  itself; otherwise it puts the message into the slot (replacing, and counting as dropped,
+  an unsent one: per client and as ``egonorm_frames_dropped_total{reason="client_slow"}``)
+  and wakes the sender, which awaits ``send`` for its own client only. So a slow client
+  loses frames and never slows the others; its memory is bounded by one message per key
+  plus the connection's write buffer. A client that stops reading entirely is closed by
+  the keep-alive ping timeout.
+- ``max_fps`` in a subscribe decimates: the client gets a frame only when at least
+  ``1/max_fps`` (less a fifth of that, for jitter) passed since the last one it got;
+  skipped frames are counted as ``decimated``, not as drops.
+- Frame listeners (the NATS publisher) get each frame's bundle of every stream, the same
+  bytes a client subscribed to everything receives.
 - permessage-deflate is off: compressing per connection would cost CPU per client per
   frame and defeat the shared encoding (poses are float bytes, which barely compress).
 - Clients may only ``subscribe``; other messages and junk are counted and ignored;
@@ -23,8 +34,8 @@ from __future__ import annotations
 import asyncio
 import itertools
 import logging
-from collections.abc import Callable, Iterable
-from dataclasses import dataclass
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
 
 from websockets.asyncio.server import Server, ServerConnection, serve
 from websockets.exceptions import ConnectionClosed
@@ -37,20 +48,14 @@ from .protocol import (
     encode_bundle,
     encode_pose_prefix,
     pack_t_send,
-    parse_client_message,
-    wants_bundles,
+    parse_subscribe,
 )
 
 log = logging.getLogger("egonorm.broadcast")
 
 Clock = Callable[[], float]
-
-
-@dataclass(slots=True)
-class _Pending:
-    prefix: bytes
-    t_published: float
-    t_ingest: float
+#: ``listener(performer, bundle)``: a frame's bundle of every stream (see the module rules)
+FrameListener = Callable[[str, bytes], None]
 
 
 def binary_frame(data: bytes) -> bytes:
@@ -65,33 +70,78 @@ def binary_frame(data: bytes) -> bytes:
     return head + data
 
 
+@dataclass(slots=True)
+class Message:
+    """One prepared message of a frame, shared by every client that gets it.
+
+    Attributes:
+        data: the msgpack message (a ``pose`` or a ``poses`` bundle).
+        poses: how many poses it carries.
+        wire: ``data`` as a WebSocket binary frame (built on first use).
+    """
+
+    data: bytes
+    poses: int
+    wire: bytes = b""
+
+    def frame(self) -> bytes:
+        """The WebSocket frame (built once)."""
+        if not self.wire:
+            self.wire = binary_frame(self.data)
+        return self.wire
+
+
+@dataclass(slots=True)
+class _Entry:
+    stream: str
+    prefix: bytes  # complete message when ``final``, else waiting for the frame's t_send
+    final: bool
+    t_published: float
+    t_ingest: float
+
+
+@dataclass(slots=True)
+class _Frame:
+    entries: list[_Entry] = field(default_factory=list)
+
+
 class ClientSession:
-    """One connected client: its subscription, its per-stream slots and its counters.
+    """One connected client: its subscription, its slots and its counters.
 
     Attributes:
         ident: connection number (for logs and ``/healthz``).
         remote: peer address text.
         subscribed: stream names it wants, None for all.
+        bundle: it asked for ``poses`` bundles (several streams per WebSocket message).
+        max_fps: at most this many frames per second (None: every frame).
         sent: poses written to the connection.
-        dropped: poses overwritten in a slot before they could be sent.
+        dropped: poses replaced in a slot before they could be sent.
+        decimated: poses skipped because of ``max_fps``.
     """
 
     def __init__(self, ident: int, remote: str, metrics: Metrics, clock: Clock) -> None:
         self.ident, self.remote = ident, remote
         self.metrics, self.clock = metrics, clock
         self.subscribed: frozenset[str] | None = None
-        #: the client asked for ``poses`` bundles (several streams per WebSocket message)
         self.bundle = False
+        self.max_fps: float | None = None
         self.sent = 0
         self.dropped = 0
-        self._slots: dict[str, _Pending] = {}
+        self.decimated = 0
+        self._next_due = -float("inf")
+        self._slots: dict[object, Message] = {}
         self._control: list[bytes] = []  # messages sent before any pose (a new hello)
         self._event = asyncio.Event()
         self.connection: ServerConnection | None = None
 
     @property
+    def group(self) -> tuple[frozenset[str] | None, bool]:
+        """What decides the bytes this client gets (clients with equal groups share them)."""
+        return self.subscribed, self.bundle
+
+    @property
     def pending(self) -> int:
-        """Poses waiting in the slots (at most one per stream)."""
+        """Messages waiting in the slots (at most one per key)."""
         return len(self._slots)
 
     def write_buffer_size(self) -> int:
@@ -104,67 +154,61 @@ class ClientSession:
         """Whether poses of ``stream`` go to this client."""
         return self.subscribed is None or stream in self.subscribed
 
-    def subscribe(self, streams: Iterable[str]) -> None:
-        """Receive only these streams from now on (pending poses of others are discarded)."""
+    def subscribe(self, streams: Iterable[str], bundle: bool = False,
+                  max_fps: float | None = None) -> None:
+        """Receive only these streams from now on (pending messages are discarded)."""
         self.subscribed = frozenset(streams)
-        for s in [s for s in self._slots if s not in self.subscribed]:
-            del self._slots[s]
+        self.bundle = bundle
+        self.max_fps = max_fps
+        self._slots.clear()
 
-    def offer(self, stream: str, prefix: bytes, t_published: float, t_ingest: float,
-              wake: bool = True) -> None:
-        """Put a pose into the stream's slot (replacing and counting an unsent one);
-        ``wake`` False leaves the sending to the end-of-frame :meth:`flush_now`."""
-        if stream in self._slots:
-            self.dropped += 1
-            self.metrics.frames_dropped.inc("client_slow")
-            del self._slots[stream]  # re-insert at the end: streams are sent oldest first
-        self._slots[stream] = _Pending(prefix, t_published, t_ingest)
-        if wake:
-            self._event.set()
+    def due(self, now: float) -> bool:
+        """Whether this frame goes to the client (``max_fps``); advances its schedule."""
+        if self.max_fps is None:
+            return True
+        interval = 1.0 / self.max_fps
+        if now < self._next_due - 0.2 * interval:
+            return False
+        self._next_due = max(self._next_due, now) + interval
+        return True
 
-    async def _send(self, ws: ServerConnection, data: bytes) -> None:
-        """Send one binary message. Fast path: while the connection is open and its write
-        buffer is below the limit, the frame (server frames are unmasked) is written to the
-        transport in one call, skipping ``send``'s per-message Python work; otherwise
-        ``send`` waits for the buffer to drain (backpressure: poses then pile up in the
-        latest-wins slots, never in memory)."""
+    def _can_write(self) -> bool:
+        ws = self.connection
+        if ws is None or self._control or self._slots:
+            return False
+        tr = ws.transport
+        return (ws.protocol.state is State.OPEN and not tr.is_closing()
+                and tr.get_write_buffer_size() < tr.get_write_buffer_limits()[1])
+
+    def deliver(self, messages: Sequence[tuple[object, Message]]) -> None:
+        """This frame's messages (key, message): written now on the fast path, else into
+        the slots for the sender task (latest wins per key)."""
+        if self._can_write():
+            ws = self.connection
+            assert ws is not None
+            tr = ws.transport
+            for _, m in messages:
+                tr.write(m.frame())
+                self.sent += m.poses
+            return
+        for key, m in messages:
+            old = self._slots.pop(key, None)  # re-inserted at the end: oldest sent first
+            if old is not None:
+                self.dropped += old.poses
+                self.metrics.frames_dropped.inc("client_slow", amount=old.poses)
+            self._slots[key] = m
+        self._event.set()
+
+    async def _send(self, ws: ServerConnection, m: Message) -> None:
+        """Send one message: written to the transport in one call while the connection is
+        open and its write buffer below the limit, else ``send`` waits for the buffer to
+        drain (backpressure: messages then pile up in the latest-wins slots)."""
         tr = ws.transport
         if (ws.protocol.state is State.OPEN and not tr.is_closing()
                 and tr.get_write_buffer_size() < tr.get_write_buffer_limits()[1]):
-            tr.write(binary_frame(data))
+            tr.write(m.frame())
             return
-        await ws.send(data)
-
-    def flush_now(self) -> bool:
-        """Write every pending pose now, as one bundle on the fast path, if the client asked
-        for bundles and its connection can take it without waiting; the hub calls this at
-        the end of each frame, which spares a task switch per client. Returns whether it
-        wrote (else the sender task sends as usual)."""
-        ws = self.connection
-        if not self._slots:
-            return False
-        if ws is None or not self.bundle or self._control:
-            self._event.set()  # the sender task takes it
-            return False
-        tr = ws.transport
-        if (ws.protocol.state is not State.OPEN or tr.is_closing()
-                or tr.get_write_buffer_size() >= tr.get_write_buffer_limits()[1]):
-            self._event.set()
-            return False
-        items = list(self._slots.values())
-        self._slots.clear()
-        t = pack_t_send(self.clock())
-        data = items[0].prefix + t if len(items) == 1 else encode_bundle(
-            [p.prefix + t for p in items])
-        tr.write(binary_frame(data))
-        self.sent += len(items)
-        now = self.clock()
-        stage = self.metrics.stage
-        for p in items:
-            stage.observe(now - p.t_published, "send")
-            if p.t_ingest:
-                stage.observe(now - p.t_ingest, "total")
-        return True
+        await ws.send(m.data)
 
     def offer_control(self, message: bytes) -> None:
         """Queue a message that goes out before the next pose (at most a few: a new hello
@@ -173,31 +217,18 @@ class ClientSession:
         self._event.set()
 
     async def send_loop(self, ws: ServerConnection) -> None:
-        """Send the slots' poses as they come until the connection closes."""
-        stage = self.metrics.stage
+        """Send control messages and the slots' messages as they come until the
+        connection closes."""
         while True:
             await self._event.wait()
             self._event.clear()
             while self._control:
                 await ws.send(self._control.pop(0))
             while self._slots:
-                if self.bundle and len(self._slots) > 1:
-                    # one WebSocket message for every pending stream: the per-message cost
-                    # (about 20 us of server CPU) is what limits the fan-out
-                    items = list(self._slots.values())
-                    self._slots.clear()
-                    t = pack_t_send(self.clock())
-                    await self._send(ws, encode_bundle([p.prefix + t for p in items]))
-                else:
-                    stream = next(iter(self._slots))
-                    items = [self._slots.pop(stream)]
-                    await self._send(ws, items[0].prefix + pack_t_send(self.clock()))
-                self.sent += len(items)
-                now = self.clock()
-                for p in items:
-                    stage.observe(now - p.t_published, "send")
-                    if p.t_ingest:
-                        stage.observe(now - p.t_ingest, "total")
+                key = next(iter(self._slots))
+                m = self._slots.pop(key)
+                await self._send(ws, m)
+                self.sent += m.poses
 
 
 class Hub:
@@ -212,11 +243,11 @@ class Hub:
         self.metrics = metrics
         self.clock = clock
         self.clients: set[ClientSession] = set()
-        #: set when the pipeline calls :meth:`flush` after each frame: bundle clients are
-        #: then written at the frame's end instead of waking one sender task each
-        self.flush_each_frame = False
         self.hello = b""
         self.streams: frozenset[str] = frozenset()
+        #: get every frame's bundle of all streams (e.g. the NATS publisher)
+        self.frame_listeners: list[FrameListener] = []
+        self._frame = _Frame()
         self._ids = itertools.count(1)
 
     def set_hello(self, hello: bytes, streams: Iterable[str], resend: bool = False) -> None:
@@ -230,21 +261,62 @@ class Hub:
                 c.offer_control(hello)
 
     def publish(self, pose: StreamPose) -> None:
-        """Offer a pose to every client that wants its stream (a pipeline sink)."""
-        targets = [c for c in self.clients if c.wants(pose.stream)]
-        if not targets:
-            return
-        prefix = encode_pose_prefix(pose)
-        now = self.clock()
-        for c in targets:
-            c.offer(pose.stream, prefix, now, pose.t_ingest,
-                    wake=not (self.flush_each_frame and c.bundle))
+        """Add a pose to the current frame (a pipeline sink; sent by :meth:`flush`)."""
+        self._frame.entries.append(_Entry(pose.stream, encode_pose_prefix(pose), False,
+                                          self.clock(), pose.t_ingest))
+
+    def publish_encoded(self, stream: str, message: bytes, t_ingest: float = 0.0) -> None:
+        """Add a complete ``pose`` message (``t_send`` included: a relay passes the origin
+        server's bytes on unchanged) to the current frame."""
+        self._frame.entries.append(_Entry(stream, message, True, self.clock(), t_ingest))
 
     def flush(self) -> None:
-        """End of a frame: write the pending bundles of the clients that can take them
-        (a pipeline frame-done hook)."""
+        """End of a frame: build each client group's messages once and deliver them (a
+        pipeline frame-done hook)."""
+        frame, self._frame = self._frame, _Frame()
+        entries = frame.entries
+        if not entries:
+            return
+        now = self.clock()
+        tail = pack_t_send(now)
+        poses = [(e.stream, e.prefix if e.final else e.prefix + tail) for e in entries]
+        if self.frame_listeners:
+            stream0 = poses[0][0]
+            performer = stream0.split(":", 1)[1] if ":" in stream0 else stream0
+            everything = encode_bundle([m for _, m in poses])
+            for listener in self.frame_listeners:
+                try:
+                    listener(performer, everything)
+                except Exception:  # a broken listener must not stop the fan-out
+                    log.exception("frame listener failed")
+        groups: dict[tuple[frozenset[str] | None, bool],
+                     list[tuple[object, Message]] | None] = {}
         for c in self.clients:
-            c.flush_now()
+            if not c.due(now):
+                c.decimated += len(poses) if c.subscribed is None else sum(
+                    1 for s, _ in poses if s in c.subscribed)
+                continue
+            key = c.group
+            msgs = groups.get(key)
+            if msgs is None:
+                msgs = groups[key] = self._messages(poses, *key)
+            if msgs:
+                c.deliver(msgs)
+        end = self.clock()
+        stage = self.metrics.stage
+        for e in entries:
+            stage.observe(end - e.t_published, "send")
+            if e.t_ingest:
+                stage.observe(end - e.t_ingest, "total")
+
+    @staticmethod
+    def _messages(poses: list[tuple[str, bytes]], subscribed: frozenset[str] | None,
+                  bundle: bool) -> list[tuple[object, Message]]:
+        wanted = poses if subscribed is None else [p for p in poses if p[0] in subscribed]
+        if bundle and len(wanted) > 1:
+            return [(tuple(s for s, _ in wanted),
+                     Message(encode_bundle([m for _, m in wanted]), len(wanted)))]
+        return [(s, Message(m, 1)) for s, m in wanted]
 
     def _update_gauge(self) -> None:
         self.metrics.clients.set(len(self.clients))
@@ -255,18 +327,18 @@ class Hub:
         session = ClientSession(next(self._ids), f"{remote[0]}:{remote[1]}" if remote else "?",
                                 self.metrics, self.clock)
         session.connection = ws
-        self.clients.add(session)
-        self._update_gauge()
         sender: asyncio.Task[None] | None = None
         try:
             await ws.send(self.hello)
+            self.clients.add(session)
+            self._update_gauge()
             sender = asyncio.create_task(session.send_loop(ws), name=f"ws-send-{session.ident}")
             async for message in ws:
-                kind, names = parse_client_message(message)
+                kind, sub = parse_subscribe(message)
                 self.metrics.client_messages.inc(kind)
-                if kind == "subscribe" and names is not None:
-                    session.subscribe(n for n in names if n in self.streams)
-                    session.bundle = isinstance(message, bytes) and wants_bundles(message)
+                if sub is not None:
+                    session.subscribe((n for n in sub.streams if n in self.streams),
+                                      sub.bundle, sub.max_fps)
         except ConnectionClosed:
             pass
         finally:
@@ -284,6 +356,7 @@ class Hub:
     def snapshot(self) -> list[dict[str, object]]:
         """Per-client counters (for ``/healthz``)."""
         return [{"id": c.ident, "remote": c.remote, "sent": c.sent, "dropped": c.dropped,
+                 "decimated": c.decimated, "max_fps": c.max_fps,
                  "subscribed": None if c.subscribed is None else sorted(c.subscribed)}
                 for c in sorted(self.clients, key=lambda c: c.ident)]
 

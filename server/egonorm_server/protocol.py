@@ -19,20 +19,29 @@ Server -> client:
   regions: [str], hand_radius, foot_radius, floor, height}``.
 - ``pose`` per frame and stream: ``{type: "pose", avatar: stream name, seq, t_capture,
   t_ingest, t_retarget, rot: f32 J*4 local, trans: f32 J*3 local (all joints; the root's is
-  its world position), pos: f32 J*3 world, t_send}``. Times are seconds: ``t_capture`` on
-  the sender's clock (nil when the wire format has none); ``t_ingest``, ``t_retarget`` and
-  ``t_send`` on the server's monotonic clock (``time.monotonic()``: arbitrary epoch, only
-  differences mean something; ``hello.server_time`` is that clock at connect time).
+  its world position), pos: f32 J*3 world, t_send}``; ``t_send`` is when the server fanned
+  the frame out (one value per frame, the same for every client and stream). Times are
+  seconds: ``t_capture`` on the sender's clock (nil when the wire format has none);
+  ``t_ingest``, ``t_retarget`` and ``t_send`` on the server's monotonic clock
+  (``time.monotonic()``: arbitrary epoch, only differences mean
+  something; ``hello.server_time`` is that clock at connect time).
   The performer's own pose is a ``pose`` with ``avatar = "performer:<name>"``.
+- ``poses``: ``{type: "poses", poses: [pose message bytes...]}``, the streams of one frame in
+  one message, to clients that asked for bundles.
+- ``status`` (relays only): ``{type: "status", stale: bool}`` when the relay loses its feed
+  (``stale: true``: no poses until it is back) and when it is back.
 
-Client -> server: only ``{type: "subscribe", avatars: [stream names]}`` (which streams to
-receive; default all; names not served are ignored). Anything else is counted and ignored.
+Client -> server: only ``{type: "subscribe", avatars: [stream names], bundle: bool,
+max_fps: number}`` (which streams to receive, default all, names not served are ignored;
+``bundle`` and ``max_fps`` optional). Anything else is counted and ignored.
 """
 
 from __future__ import annotations
 
+import math
 import struct
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import msgpack
@@ -47,6 +56,8 @@ from . import __version__
 from .pipeline import StreamPose
 
 PROTOCOL_VERSION = 1
+#: largest ``max_fps`` a subscribe may ask for (larger values are malformed)
+MAX_FPS_LIMIT = 1000.0
 
 
 def f32(a: NDArray[Any]) -> bytes:
@@ -170,3 +181,35 @@ def parse_client_message(data: bytes | str) -> tuple[str, list[str] | None]:
     if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
         return "junk", None
     return "subscribe", names
+
+
+@dataclass(frozen=True, slots=True)
+class Subscribe:
+    """A valid ``subscribe`` message.
+
+    Attributes:
+        streams: the stream names asked for (unfiltered).
+        bundle: several streams per message (``poses``).
+        max_fps: at most this many frames per second, or None for every frame.
+    """
+
+    streams: tuple[str, ...]
+    bundle: bool = False
+    max_fps: float | None = None
+
+
+def parse_subscribe(data: bytes | str) -> tuple[str, Subscribe | None]:
+    """Classify a client message as :func:`parse_client_message` does; a valid subscribe
+    comes with its fields. ``max_fps`` must be a number in (0, :data:`MAX_FPS_LIMIT`]
+    (anything else makes the message ``junk``)."""
+    kind, names = parse_client_message(data)
+    if kind != "subscribe" or names is None:
+        return kind, None
+    msg = msgpack.unpackb(data, raw=False, strict_map_key=True)
+    fps = msg.get("max_fps")
+    if fps is not None:
+        if (isinstance(fps, bool) or not isinstance(fps, int | float)
+                or not math.isfinite(fps) or not 0 < fps <= MAX_FPS_LIMIT):
+            return "junk", None
+        fps = float(fps)
+    return kind, Subscribe(tuple(names), msg.get("bundle") is True, fps)
