@@ -46,6 +46,7 @@ from .ingest.bvhlines import BvhLinesDecoder
 from .ingest.native import NativeDecoder
 from .ingest.vmc import VmcDecoder
 from .metrics import Metrics
+from .nats_link import NatsPublisher
 from .outputs import BvhRecorder, VmcSender
 from .pipeline import PerformerRuntime, Pipeline, performer_stream
 from .protocol import avatar_info, encode_hello, performer_info
@@ -94,6 +95,8 @@ class App:
         self.source_addresses: dict[str, tuple[str, int]] = {}
         self.recorders: list[BvhRecorder] = []
         self.vmc: list[VmcSender] = []
+        #: the NATS publisher when ``[cluster] nats`` is set
+        self.nats: NatsPublisher | None = None
         self.port = 0
         self.started_at = clock()
         self._base: dict[str, Character] = {}
@@ -256,6 +259,12 @@ class App:
         self._outputs()
         self.pipeline.sinks = [self.hub.publish, *self.recorders, *self.vmc]
         self.pipeline.frame_done = [self.hub.flush]
+        if self.config.cluster.nats:
+            self.nats = NatsPublisher(self.config.cluster.nats,
+                                      self.config.cluster.subject_prefix, self.metrics,
+                                      lambda: self.hub.hello)
+            self.hub.frame_listeners.append(self.nats.offer_frame)
+            await self.nats.start()
         loopback_only = srv.token is None
         if loopback_only and self.config.path is not None:
             path = calib.token_path(self.config.path)
@@ -292,6 +301,9 @@ class App:
         self.sources.clear()
         if self.pipeline is not None:
             await self.pipeline.stop()
+        if self.nats is not None:
+            await self.nats.stop()
+            self.nats = None
         for r in self.recorders:
             r.close()
         for v in self.vmc:
@@ -337,6 +349,8 @@ class App:
             chars = {n: (character if n == performer else r.character)
                      for n, r in self.pipeline.performers.items()}
             self._hello(chars, resend=True)
+            if self.nats is not None:
+                self.nats.hello_changed()
             if self.calibration_file is not None:
                 await asyncio.to_thread(calib.save_calibration, self.calibration_file,
                                         performer, cal)
@@ -362,4 +376,5 @@ class App:
                 "sources": sources, "performers": perf, "clients": self.hub.snapshot(),
                 "recordings": [{"avatar": r.avatar, "path": str(r.path), "frames": r.frames}
                                for r in self.recorders],
-                "loopback": is_loopback(self.config.server.host)}
+                "loopback": is_loopback(self.config.server.host),
+                "nats": None if self.nats is None else self.nats.health()}

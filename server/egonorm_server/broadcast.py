@@ -130,7 +130,8 @@ class ClientSession:
         self.decimated = 0
         self._next_due = -float("inf")
         self._slots: dict[object, Message] = {}
-        self._control: list[bytes] = []  # messages sent before any pose (a new hello)
+        #: messages sent before any pose, by kind (a new hello, a relay's status)
+        self._control: dict[str, bytes] = {}
         self._event = asyncio.Event()
         self.connection: ServerConnection | None = None
 
@@ -210,10 +211,11 @@ class ClientSession:
             return
         await ws.send(m.data)
 
-    def offer_control(self, message: bytes) -> None:
-        """Queue a message that goes out before the next pose (at most a few: a new hello
-        after a calibration replaces an unsent one)."""
-        self._control = [message]
+    def offer_control(self, message: bytes, kind: str = "hello") -> None:
+        """Queue a message that goes out before the next pose: at most one per ``kind``
+        (a new hello replaces an unsent one), in the order offered."""
+        self._control.pop(kind, None)
+        self._control[kind] = message
         self._event.set()
 
     async def send_loop(self, ws: ServerConnection) -> None:
@@ -223,7 +225,8 @@ class ClientSession:
             await self._event.wait()
             self._event.clear()
             while self._control:
-                await ws.send(self._control.pop(0))
+                kind = next(iter(self._control))
+                await ws.send(self._control.pop(kind))
             while self._slots:
                 key = next(iter(self._slots))
                 m = self._slots.pop(key)
@@ -247,8 +250,15 @@ class Hub:
         self.streams: frozenset[str] = frozenset()
         #: get every frame's bundle of all streams (e.g. the NATS publisher)
         self.frame_listeners: list[FrameListener] = []
+        #: called with each new client after its hello (a relay sends its status)
+        self.on_connect: Callable[[ClientSession], None] | None = None
         self._frame = _Frame()
         self._ids = itertools.count(1)
+
+    def broadcast_control(self, message: bytes, kind: str) -> None:
+        """Offer a control message to every connected client (see ``offer_control``)."""
+        for c in self.clients:
+            c.offer_control(message, kind)
 
     def set_hello(self, hello: bytes, streams: Iterable[str], resend: bool = False) -> None:
         """The ``hello`` message new clients get and the stream names they may subscribe to;
@@ -332,6 +342,8 @@ class Hub:
             await ws.send(self.hello)
             self.clients.add(session)
             self._update_gauge()
+            if self.on_connect is not None:
+                self.on_connect(session)
             sender = asyncio.create_task(session.send_loop(ws), name=f"ws-send-{session.ident}")
             async for message in ws:
                 kind, sub = parse_subscribe(message)

@@ -27,7 +27,7 @@ USER_ERRORS = (UserError, BvhError, HumanoidMapError, SkeletonError, CharacterEr
                PermissionError, NotADirectoryError)
 
 COMMANDS = ("retarget", "inspect", "characters", "serve", "send", "calibrate", "client",
-            "bench", "evaluate")
+            "bench", "evaluate", "relay")
 
 
 def build_parser() -> argparse.ArgumentParser:

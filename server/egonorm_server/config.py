@@ -198,6 +198,21 @@ OutputConfig = VmcOutputConfig | BvhOutputConfig
 
 
 @dataclass(frozen=True, slots=True)
+class ClusterConfig:
+    """``[cluster]``: the optional NATS scale-out (docs/operations.md, "Relays").
+
+    Attributes:
+        nats: NATS server URL(s), comma-separated (``nats://host:4222``); None (the
+            default): no NATS, the server serves its own clients only.
+        subject_prefix: subjects are ``<prefix>.frames.<performer>``, ``<prefix>.hello``
+            (see :mod:`egonorm_server.nats_link`).
+    """
+
+    nats: str | None = None
+    subject_prefix: str = "egonorm"
+
+
+@dataclass(frozen=True, slots=True)
 class Config:
     """The whole configuration; ``path`` is the file it came from (None: built in code)."""
 
@@ -206,6 +221,7 @@ class Config:
     avatars: tuple[AvatarConfig, ...]
     outputs: tuple[OutputConfig, ...] = ()
     path: Path | None = None
+    cluster: ClusterConfig = ClusterConfig()
 
     def performer(self, name: str) -> PerformerConfig:
         """The performer called ``name``; the KeyError lists the known ones."""
@@ -295,6 +311,31 @@ def _server(r: _Reader, base_dir: Path, env: Mapping[str, str]) -> ServerConfig:
         web_root=r.path("web_root", base_dir, resolve_path, d.web_root),
     )
     return srv
+
+
+def check_nats_url(url: object, fail: Any) -> str:
+    """A NATS URL list (``nats://``, ``tls://``, ``ws://`` or ``wss://`` URLs, comma-separated);
+    ``fail(expected, got)`` builds the error."""
+    if not isinstance(url, str) or not url:
+        raise fail("a NATS URL like 'nats://127.0.0.1:4222'", url)
+    for part in url.split(","):
+        scheme, sep, rest = part.strip().partition("://")
+        if not sep or scheme not in ("nats", "tls", "ws", "wss") or not rest:
+            raise fail("NATS URLs like 'nats://127.0.0.1:4222' (comma-separated)", url)
+    return url
+
+
+def _cluster(r: _Reader) -> ClusterConfig:
+    from .nats_link import PREFIX_RE
+
+    d = ClusterConfig()
+    url = r.get("nats", None)
+    if url is not None:
+        url = check_nats_url(url, lambda expected, got: r.fail("nats", expected, got))
+    prefix = r.string("subject_prefix", d.subject_prefix)
+    if not PREFIX_RE.match(prefix):
+        raise r.fail("subject_prefix", "dot-separated tokens of A-Z a-z 0-9 _ -", prefix)
+    return ClusterConfig(url, prefix)
 
 
 def _source(r: _Reader, base_dir: Path) -> SourceConfig:
@@ -408,7 +449,7 @@ def parse_config(doc: Mapping[str, Any], where: str = "<config>",
         ConfigError: the message names ``where``, the key path and what was expected.
     """
     base = base_dir if base_dir is not None else Path.cwd()
-    top = _Reader(where, doc, "", ("server", "performers", "avatars", "outputs"))
+    top = _Reader(where, doc, "", ("server", "performers", "avatars", "outputs", "cluster"))
     server = _server(top.sub("server", tuple(f.name for f in dataclasses.fields(ServerConfig)),
                              {}), base, os.environ if env is None else env)
     check_bind(server, where)
@@ -432,7 +473,8 @@ def parse_config(doc: Mapping[str, Any], where: str = "<config>",
     for i, t in enumerate(top.tables("outputs")):
         r = _Reader(where, t, f"outputs[{i}]", ("type", "avatar", "host", "port", "path"))
         outputs.append(_output(r, base, anames))
-    return Config(server, tuple(performers), tuple(avatars), tuple(outputs))
+    cluster = _cluster(top.sub("cluster", ("nats", "subject_prefix"), {}))
+    return Config(server, tuple(performers), tuple(avatars), tuple(outputs), cluster=cluster)
 
 
 def load_config(path: str | os.PathLike[str], env: Mapping[str, str] | None = None) -> Config:

@@ -213,3 +213,29 @@ def parse_subscribe(data: bytes | str) -> tuple[str, Subscribe | None]:
             return "junk", None
         fps = float(fps)
     return kind, Subscribe(tuple(names), msg.get("bundle") is True, fps)
+
+
+def encode_status(stale: bool) -> bytes:
+    """A relay's ``status`` message."""
+    out: bytes = msgpack.packb({"type": "status", "stale": bool(stale)}, use_bin_type=True)
+    return out
+
+
+def hello_stream_names(data: bytes) -> list[str]:
+    """The stream names a ``hello`` message offers (avatars, then performers).
+
+    Raises:
+        ValueError: ``data`` is not a hello.
+    """
+    try:
+        msg = msgpack.unpackb(data, raw=False)
+    except Exception as e:  # msgpack raises several unrelated types on bad input
+        raise ValueError(f"not msgpack: {e}") from None
+    if not isinstance(msg, dict) or msg.get("type") != "hello":
+        raise ValueError("not a hello message")
+    names: list[str] = []
+    for key in ("avatars", "performers"):
+        for entry in msg.get(key) or []:
+            if isinstance(entry, dict) and isinstance(entry.get("name"), str):
+                names.append(entry["name"])
+    return names
