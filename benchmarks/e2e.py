@@ -69,6 +69,7 @@ from typing import IO, Any
 import numpy as np
 
 from benchmarks.e2e_client import COLUMNS
+from benchmarks.e2e_nats import NatsServer, RelayProcess
 from benchmarks.e2e_procs import (  # noqa: F401  (re-exported for tests and tools)
     AVATARS,
     CLIENTS_PER_PROCESS,
@@ -184,6 +185,7 @@ def analyse(rows: np.ndarray, streams: Sequence[str], subscribed: Sequence[str],
     to_ingest = split(m[:, _C["t_ingest"]] - m[:, _C["t_capture"]])
     in_server = split(m[:, _C["t_send"]] - m[:, _C["t_ingest"]])
     to_client = split(m[:, _C["t_recv"]] - m[:, _C["t_send"]])
+    hop = summary_us((m[:, _C["t_recv"]] - m[:, _C["t_send"]]) * 1e9)
     perf = m[m[:, _C["stream"]] == streams.index(f"performer:{PERFORMER}")] \
         if f"performer:{PERFORMER}" in streams else m[:0]
     retarget = split(perf[:, _C["t_retarget"]] - perf[:, _C["t_ingest"]])
@@ -199,6 +201,7 @@ def analyse(rows: np.ndarray, streams: Sequence[str], subscribed: Sequence[str],
         "udp_to_ingest_mean_us": to_ingest[0], "udp_to_ingest_p99_us": to_ingest[1],
         "ingest_to_send_mean_us": in_server[0], "ingest_to_send_p99_us": in_server[1],
         "send_to_recv_mean_us": to_client[0], "send_to_recv_p99_us": to_client[1],
+        "send_to_recv_p50_us": hop["median_us"],
         "ingest_to_all_retargeted_mean_us": retarget[0],
         "ingest_to_all_retargeted_p99_us": retarget[1],
     }
@@ -215,18 +218,30 @@ class Setting:
     rate_hz: float = RATE_HZ
 
 
+def split_clients(n: int, targets: int, per_process: int) -> list[tuple[int, int]]:
+    """(target index, client count) per client process: ``n`` clients spread evenly over
+    ``targets`` endpoints (the server, or the relays), at most ``per_process`` each."""
+    out = []
+    for t in range(targets):
+        share = n // targets + (1 if t < n % targets else 0)
+        out += [(t, min(per_process, share - i)) for i in range(0, share, per_process)]
+    return out
+
+
 def measure(server: ServerProcess, sender: Sender, setting: Setting, workdir: Path,
             avatars: Sequence[str], subscribe: Sequence[str] = (),
             clients_per_process: int = CLIENTS_PER_PROCESS,
-            bundle: bool = True) -> dict[str, Any]:
-    """Run one setting against a started server; returns its record."""
+            bundle: bool = True, relays: Sequence[RelayProcess] = ()) -> dict[str, Any]:
+    """Run one setting against a started server (its clients on ``relays`` when given);
+    returns its record."""
     n = setting.clients
-    counts = [min(clients_per_process, n - i) for i in range(0, n, clients_per_process)]
+    urls = [r.ws_url for r in relays] or [server.ws_url]
+    counts = split_clients(n, len(urls), clients_per_process)
     procs: list[ClientProcess] = []
     try:
         first = 0
-        for k, c in enumerate(counts):
-            procs.append(ClientProcess(server.ws_url, c, first,
+        for k, (target, c) in enumerate(counts):
+            procs.append(ClientProcess(urls[target], c, first,
                                        workdir / f"clients-{n}-{k}.npz", subscribe,
                                        bundle))
             first += c
@@ -238,7 +253,7 @@ def measure(server: ServerProcess, sender: Sender, setting: Setting, workdir: Pa
         warm = round(WARMUP_S * setting.rate_hz)
         measured = max(1, round(setting.duration_s * setting.rate_hz))
         mark: dict[str, float | None] = {}
-        pids = [server.pid, *(p.pid for p in procs)]
+        pids = [server.pid, *(p.pid for p in procs), *(r.pid for r in relays)]
 
         def at(i: int) -> None:
             if i == warm or i == warm + measured:
@@ -282,8 +297,11 @@ def measure(server: ServerProcess, sender: Sender, setting: Setting, workdir: Pa
                                        and w1 is not None else math.nan)
     rec["udp_kernel_drops"] = (drops1 - drops0 if drops0 is not None and drops1 is not None
                                else -1)
-    rec["client_cpu_pct"] = float(sum(pct(j) for j in range(1, len(pids))))
+    rec["client_cpu_pct"] = float(sum(pct(j) for j in range(1, 1 + len(procs))))
     rec["client_processes"] = len(procs)
+    rec["relays"] = len(relays)
+    rec["relay_cpu_pct"] = float(sum(pct(j) for j in range(1 + len(procs), len(pids))))
+    rec["relay_cpu_us_per_frame"] = rec["relay_cpu_pct"] / 100.0 * 1e6 / setting.rate_hz
     rec["sender_late_frames"] = sender.late
     rec["loadavg_1m_before"] = load_before
     rec["not_drained_clients"] = int(sum(int(np.count_nonzero(~r["reached"]))
@@ -328,7 +346,7 @@ def run(quick: bool = False, json_path: str | None = None, *,
         client_counts: Sequence[int] | None = None, duration_s: float | None = None,
         avatars: Sequence[str] = AVATARS, method: str = "egonorm",
         subscribe: Sequence[str] = (), rate_hz: float = RATE_HZ,
-        keep_dir: str | None = None, bundle: bool = True,
+        keep_dir: str | None = None, bundle: bool = True, relays: int = 0,
         stream: IO[str] | None = None) -> list[dict[str, Any]]:
     """Run the benchmark; returns (and with ``json_path`` writes) one record per setting.
 
@@ -344,6 +362,9 @@ def run(quick: bool = False, json_path: str | None = None, *,
         bundle: clients ask for ``poses`` bundles (one WebSocket message per frame with
             every stream, as the viewer and the Python client do); False: one message per
             stream.
+        relays: with K > 0, also start a local nats-server (``[cluster] nats`` in the
+            server's configuration) and K ``egonorm relay`` processes, and measure each
+            client count twice: clients on the server, then spread over the relays.
         stream: where the report goes (default stdout).
     """
     import json
@@ -363,25 +384,45 @@ def run(quick: bool = False, json_path: str | None = None, *,
         work = Path(keep_dir or tmp)
         work.mkdir(parents=True, exist_ok=True)
         t0 = time.monotonic()
-        server = ServerProcess(write_config(work, avatars, method))
-        print(f"e2e: server pid {server.pid} ready in {time.monotonic() - t0:.1f} s "
-              f"(ws {server.ws_url}, udp {server.udp[0]}:{server.udp[1]}); "
-              f"{len(avatars)} avatars ({', '.join(avatars)}, {method}), {rate_hz:g} Hz, "
-              f"{dur:g} s per setting", file=out)
-        sender = Sender(server.udp)
+        nats = NatsServer(work) if relays else None
+        relay_procs: list[RelayProcess] = []
+        server: ServerProcess | None = None
+        sender: Sender | None = None
         try:
+            if nats is not None:
+                nats.start()
+            server = ServerProcess(write_config(work, avatars, method,
+                                                nats.url if nats else None))
+            print(f"e2e: server pid {server.pid} ready in {time.monotonic() - t0:.1f} s "
+                  f"(ws {server.ws_url}, udp {server.udp[0]}:{server.udp[1]}); "
+                  f"{len(avatars)} avatars ({', '.join(avatars)}, {method}), {rate_hz:g} Hz, "
+                  f"{dur:g} s per setting", file=out)
+            if nats is not None:
+                relay_procs = [RelayProcess(nats.url, work, i) for i in range(relays)]
+                print(f"e2e: nats-server pid {nats.pid} ({nats.url}), {relays} relay(s) "
+                      f"ready: {', '.join(r.ws_url for r in relay_procs)}", file=out)
+            sender = Sender(server.udp)
             for n in counts:
-                rec = measure(server, sender, Setting(n, dur, rate_hz), work, avatars,
-                              subscribe, bundle=bundle)
-                rec["bundle"] = bundle
-                rec.update({"machine_" + k: v for k, v in info.items()})
-                records.append(rec)
-                print(f"e2e: {n} client(s): p99 {rec['p99_ms']:.2f} ms, "
-                      f"{rec['drops']} drops", file=out, flush=True)
-                time.sleep(0.5)
+                for via in ([[], relay_procs] if relay_procs else [[]]):
+                    rec = measure(server, sender, Setting(n, dur, rate_hz), work, avatars,
+                                  subscribe, bundle=bundle, relays=via)
+                    rec["bundle"] = bundle
+                    rec.update({"machine_" + k: v for k, v in info.items()})
+                    records.append(rec)
+                    where = f"via {len(via)} relay(s)" if via else "direct"
+                    print(f"e2e: {n} client(s) {where}: p99 {rec['p99_ms']:.2f} ms, "
+                          f"{rec['drops']} drops", file=out, flush=True)
+                    time.sleep(0.5)
         finally:
-            sender.close()
-            server.stop()
+            if sender is not None:
+                sender.close()
+            for r in relay_procs:
+                r.stop()
+            if server is not None:
+                server.stop()
+            if nats is not None:
+                nats.stop()
+    derive(records)
     _report(records, out)
     if json_path:
         Path(json_path).write_text(json.dumps(records, indent=1))
@@ -389,9 +430,30 @@ def run(quick: bool = False, json_path: str | None = None, *,
     return records
 
 
+def derive(records: list[dict[str, Any]]) -> None:
+    """Add the fields that compare records of one run: ``server_cpu_us_per_client`` (the
+    server's CPU per frame above the 1-client direct record's, per further client) and
+    ``nats_hop_p50_ms`` / ``nats_hop_p99_ms`` (a relayed record's ``t_send`` -> receive
+    percentiles less the direct record's at the same client count: what NATS and the relay
+    add; NaN without a direct record)."""
+    direct = {r["clients"]: r for r in records if not r.get("relays")}
+    one = direct.get(1)
+    for r in records:
+        r["server_cpu_us_per_client"] = (
+            (r["server_cpu_us_per_frame"] - one["server_cpu_us_per_frame"]) / (r["clients"] - 1)
+            if one is not None and r["clients"] > 1 and not r.get("relays") else math.nan)
+        d = direct.get(r["clients"])
+        if r.get("relays") and d is not None:
+            r["nats_hop_p50_ms"] = (r["send_to_recv_p50_us"] - d["send_to_recv_p50_us"]) / 1e3
+            r["nats_hop_p99_ms"] = (r["send_to_recv_p99_us"] - d["send_to_recv_p99_us"]) / 1e3
+        else:
+            r["nats_hop_p50_ms"] = r["nats_hop_p99_ms"] = math.nan
+
+
 def _report(records: list[dict[str, Any]], out: IO[str]) -> None:
     print(table(records, [
-        ("clients", "clients", "d"), ("avatars", "avatars", "d"), ("rate_hz", "Hz", ".0f"),
+        ("clients", "clients", "d"), ("relays", "relays", "d"), ("avatars", "avatars", "d"),
+        ("rate_hz", "Hz", ".0f"),
         ("p50_ms", "p50 ms", ".2f"), ("p99_ms", "p99 ms", ".2f"), ("max_ms", "max ms", ".2f"),
         ("sent", "sent", "d"), ("received_min", "recv min", ".0f"),
         ("received_mean", "recv mean", ".1f"), ("drops", "drops", "d"),
@@ -416,6 +478,8 @@ def _report(records: list[dict[str, Any]], out: IO[str]) -> None:
         ("clients", "clients", "d"), ("messages_per_frame", "msgs/frame", "d"),
         ("server_cpu_pct", "server CPU%", ".0f"),
         ("server_cpu_us_per_frame", "srv CPU us/frame", ".0f"),
+        ("server_cpu_us_per_client", "srv us/frame/client", ".1f"),
+        ("relay_cpu_us_per_frame", "relays us/frame", ".0f"),
         ("server_runqueue_wait_pct", "srv waiting%", ".0f"),
         ("client_cpu_pct", "client CPU%", ".0f"), ("loadavg_1m_before", "load 1m", ".2f"),
         ("udp_kernel_drops", "udp k.drops", "d"),
@@ -423,7 +487,17 @@ def _report(records: list[dict[str, Any]], out: IO[str]) -> None:
         ("server_dropped_client_slow", "client_slow", ".0f"),
         ("udp_to_ingest_p99_us", "udp->ingest p99", ".0f"),
     ]), file=out)
-    goal = [r for r in records if r["clients"] == GOAL_CLIENTS]
+    relayed = [r for r in records if r.get("relays")]
+    if relayed:
+        print("\nthe NATS hop (t_send -> client receive through NATS and a relay, less the "
+              "direct clients' at the same count; ms):", file=out)
+        print(table(relayed, [
+            ("clients", "clients", "d"), ("relays", "relays", "d"),
+            ("send_to_recv_p50_us", "relayed p50 us", ".0f"),
+            ("send_to_recv_p99_us", "relayed p99 us", ".0f"),
+            ("nats_hop_p50_ms", "hop p50 ms", ".2f"), ("nats_hop_p99_ms", "hop p99 ms", ".2f"),
+            ("relay_cpu_pct", "relays CPU%", ".0f"), ("drops", "drops", "d")]), file=out)
+    goal = [r for r in records if r["clients"] == GOAL_CLIENTS and not r.get("relays")]
     for r in goal:
         ok = r["p99_ms"] <= GOAL_P99_MS and r["drops_kept_up"] == 0
         print(f"\ngoal ({GOAL_CLIENTS} clients: p99 <= {GOAL_P99_MS:g} ms, no drops for clients "
@@ -446,10 +520,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--rate", type=float, default=RATE_HZ)
     p.add_argument("--no-bundle", action="store_true", help="one message per stream")
     p.add_argument("--keep", metavar="DIR", help="keep config, logs and raw records here")
+    p.add_argument("--relays", type=int, default=0, metavar="K",
+                   help="also measure through a local nats-server and K relays")
     a = p.parse_args(argv)
     run(a.quick, a.json, client_counts=a.clients, duration_s=a.duration, avatars=a.avatars,
         method=a.method, subscribe=a.subscribe, rate_hz=a.rate, keep_dir=a.keep,
-        bundle=not a.no_bundle)
+        bundle=not a.no_bundle, relays=a.relays)
     return 0
 
 

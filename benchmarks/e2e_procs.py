@@ -130,9 +130,11 @@ def _child_env() -> dict[str, str]:
 
 
 def write_config(directory: Path, avatars: Sequence[str] = AVATARS,
-                 method: str = "egonorm") -> Path:
-    """The server configuration of the benchmark (see the module docstring)."""
+                 method: str = "egonorm", nats_url: str | None = None) -> Path:
+    """The server configuration of the benchmark (see the module docstring); with
+    ``nats_url`` it publishes to that NATS server (``[cluster]``)."""
     lines = ["[server]", 'host = "127.0.0.1"', "port = 0", 'retarget_place = "auto"', "",
+             *(["[cluster]", f'nats = "{nats_url}"', ""] if nats_url else []),
              "[[performers]]", f'name = "{PERFORMER}"', f'skeleton = "{SKELETON}"',
              "calibration_frame = 0", 'units = "auto"',
              'source = { type = "udp", host = "127.0.0.1", port = 0, format = "native" }', ""]

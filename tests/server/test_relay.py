@@ -20,8 +20,10 @@ from egonorm_server.config import ClusterConfig
 from egonorm_server.ingest.native import encode_frame
 from egonorm_server.relay import Relay
 from live_helpers import demo_motion, started, udp_config, wait_for, ws_connect
-from nats_helpers import NatsServer
+from nats_helpers import nats_server as make_nats_server
 from websockets.asyncio.client import ClientConnection
+
+from benchmarks.e2e_nats import NatsServer
 
 MOTION = demo_motion(120)
 HANDSHAKE = (b"GET /ws HTTP/1.1\r\nHost: 127.0.0.1\r\nUpgrade: websocket\r\n"
@@ -35,7 +37,7 @@ def run(coro: Any, timeout: float = 120) -> Any:
 
 @pytest.fixture
 def nats_server(tmp_path: Path) -> Iterator[NatsServer]:
-    srv = NatsServer(tmp_path)
+    srv = make_nats_server(tmp_path)
     srv.start()
     try:
         yield srv
