@@ -125,6 +125,8 @@ def _child_env() -> dict[str, str]:
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     env.pop("EGONORM_HOST", None)  # loopback, no token: the generated config decides
     env.pop("EGONORM_TOKEN", None)
+    env.pop("EGONORM_PORT", None)  # the generated config's port 0
+    env.pop("EGONORM_NATS", None)
     env["PYTHONPATH"] = os.pathsep.join([str(REPO), *filter(None, [env.get("PYTHONPATH")])])
     return env
 

@@ -1,9 +1,10 @@
-"""``egonorm relay --nats URL [--listen HOST:PORT]``: serve the server's clients protocol
-from NATS (docs/operations.md, "Relays").
+"""``egonorm relay --nats URL [--listen HOST:PORT]``: serve the server's clients protocol from
+NATS (docs/operations.md, "Relays").
 
-The listen address defaults to ``127.0.0.1:8766``; ``EGONORM_HOST`` overrides the host part
-(for containers). Off loopback a token is required (``--token`` or ``EGONORM_TOKEN``, at
-least 16 characters), as for ``egonorm serve``. SIGINT and SIGTERM stop the relay.
+The listen address is ``--listen``, else ``127.0.0.1:8766`` with ``EGONORM_HOST`` and
+``EGONORM_PORT`` replacing its parts (for containers, as for ``egonorm serve``). Off
+loopback a token is required (``--token`` or ``EGONORM_TOKEN``, at least 16 characters), as
+for ``egonorm serve``. SIGINT and SIGTERM stop the relay.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import os
 import signal
 import sys
 
+from .cmd_serve import HOST_ENV, PORT_ENV
 from .config import MIN_TOKEN_LENGTH, TOKEN_ENV, check_nats_url, is_loopback
 from .errors import UserError
 from .nats_link import DEFAULT_PREFIX, PREFIX_RE
@@ -29,8 +31,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--nats", required=True, metavar="URL",
                    help="NATS server URL(s), comma-separated (nats://host:4222)")
     p.add_argument("--listen", default=None, metavar="HOST:PORT",
-                   help=f"WebSocket/HTTP address (default {DEFAULT_LISTEN}; "
-                        "$EGONORM_HOST overrides the host)")
+                   help=f"WebSocket/HTTP address (default {DEFAULT_LISTEN}, its parts "
+                        "replaced by $EGONORM_HOST and $EGONORM_PORT)")
     p.add_argument("--prefix", default=DEFAULT_PREFIX,
                    help=f"NATS subject prefix, the server's [cluster] subject_prefix "
                         f"(default {DEFAULT_PREFIX})")
@@ -56,7 +58,13 @@ def resolve(args: argparse.Namespace) -> dict[str, object]:
         raise UserError(f"--prefix: expected dot-separated tokens of A-Z a-z 0-9 _ -, "
                         f"got {args.prefix!r}")
     host, port = parse_listen(args.listen or DEFAULT_LISTEN)
-    host = os.environ.get("EGONORM_HOST") or host
+    if args.listen is None:  # containers: the same variables as egonorm serve
+        host = os.environ.get(HOST_ENV) or host
+        text = os.environ.get(PORT_ENV)
+        if text:
+            if not text.isdigit() or not 0 <= int(text) <= 65535:
+                raise UserError(f"${PORT_ENV}: expected a port number, got {text!r}")
+            port = int(text)
     token = args.token or os.environ.get(TOKEN_ENV) or None
     if token is not None and len(token) < MIN_TOKEN_LENGTH:
         raise UserError(f"--token: expected at least {MIN_TOKEN_LENGTH} characters")

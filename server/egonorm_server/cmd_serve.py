@@ -1,15 +1,18 @@
 """``egonorm serve [--config FILE] [--host H] [--port P]``: run the live server.
 
 The bind host is, in order of precedence: ``--host``, the environment variable
-``EGONORM_HOST`` (for containers), ``[server] host``. A non-loopback host needs a token
-(``[server] token`` or ``EGONORM_TOKEN``). SIGINT and SIGTERM stop the server gracefully:
-sources stop, recordings are closed with their final frame count.
+``EGONORM_HOST`` (for containers), ``[server] host``; the port likewise ``--port``,
+``EGONORM_PORT``, ``[server] port``; ``EGONORM_NATS`` replaces ``[cluster] nats``. A non-
+loopback host needs a token (``[server] token`` or ``EGONORM_TOKEN``). SIGINT and SIGTERM
+stop the server gracefully: sources stop, recordings are closed with their final frame
+count.
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import dataclasses
 import logging
 import os
 import signal
@@ -20,13 +23,17 @@ from egonorm_core.character import CharacterError
 
 from .app import App
 from .characters import CharacterFileError
-from .config import Config, default_config_path, load_config
+from .config import Config, check_nats_url, default_config_path, load_config
 from .errors import UserError
 
 NAME = "serve"
 HELP = "run the live server: sources -> retargeting -> WebSocket viewer, VMC, BVH"
 
 HOST_ENV = "EGONORM_HOST"
+#: the TCP port when ``--port`` is not given (containers: the HEALTHCHECK reads it too)
+PORT_ENV = "EGONORM_PORT"
+#: NATS URL(s) overriding ``[cluster] nats`` (containers)
+NATS_ENV = "EGONORM_NATS"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -44,9 +51,20 @@ def resolve(args: argparse.Namespace) -> Config:
     """The configuration with the command-line and environment overrides applied."""
     cfg = load_config(args.config)
     host = args.host or os.environ.get(HOST_ENV) or None
-    if args.port is not None and not 0 <= args.port <= 65535:
-        raise UserError(f"--port: expected 0..65535, got {args.port}")
-    return cfg.with_overrides(host=host, port=args.port)
+    port = args.port
+    if port is None and os.environ.get(PORT_ENV):
+        text = os.environ[PORT_ENV]
+        if not text.isdigit():
+            raise UserError(f"${PORT_ENV}: expected a port number, got {text!r}")
+        port = int(text)
+    if port is not None and not 0 <= port <= 65535:
+        raise UserError(f"--port / ${PORT_ENV}: expected 0..65535, got {port}")
+    nats = os.environ.get(NATS_ENV)
+    if nats:
+        check_nats_url(nats, lambda expected, got: UserError(
+            f"${NATS_ENV}: expected {expected}, got {got!r}"))
+        cfg = dataclasses.replace(cfg, cluster=dataclasses.replace(cfg.cluster, nats=nats))
+    return cfg.with_overrides(host=host, port=port)
 
 
 async def serve(cfg: Config) -> int:

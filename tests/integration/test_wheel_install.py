@@ -74,7 +74,8 @@ def installed(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 def _env(tmp: Path) -> dict[str, str]:
     env = {k: v for k, v in os.environ.items()
-           if k not in ("PYTHONPATH", "EGONORM_HOST", "EGONORM_TOKEN")}
+           if k not in ("PYTHONPATH", "EGONORM_HOST", "EGONORM_TOKEN", "EGONORM_PORT",
+                        "EGONORM_NATS")}
     env["NUMBA_CACHE_DIR"] = str(tmp / "numba")
     # configs/ (characters) from the checkout, as the image's EGONORM_HOME=/app
     env["EGONORM_HOME"] = str(REPO)
@@ -106,7 +107,30 @@ def test_retarget_from_the_wheel(installed: Path, tmp_path: Path) -> None:
     assert frames == src_frames
 
 
+def cache_files(directory: Path) -> set[Path]:
+    return {p for p in directory.rglob("*") if p.suffix in (".nbi", ".nbc")}
+
+
+def test_warmup_fills_the_cache_that_serve_loads(installed: Path, tmp_path: Path) -> None:
+    """The Dockerfile's warm-up run from the installed package: ``egonorm serve`` with the
+    same cache directory then compiles nothing (no new cache files)."""
+    env = _env(tmp_path)
+    env["NUMBA_CACHE_DIR"] = str(tmp_path / "baked")
+    r = subprocess.run([str(installed / "bin" / "python"), "-m", "benchmarks.warmup",
+                        "--require-cache"], capture_output=True, text=True, cwd=tmp_path,
+                       env=env, timeout=900)
+    assert r.returncode == 0, r.stderr[-2000:]
+    baked = cache_files(tmp_path / "baked")
+    assert baked
+    _serve(installed, tmp_path, env, method="egonorm")
+    assert cache_files(tmp_path / "baked") == baked, "serve compiled kernels the warm-up missed"
+
+
 def test_serve_from_the_wheel(installed: Path, tmp_path: Path) -> None:
+    _serve(installed, tmp_path, _env(tmp_path), method="copy")
+
+
+def _serve(installed: Path, tmp_path: Path, env: dict[str, str], method: str) -> None:
     cfg = tmp_path / "serve.toml"
     cfg.write_text(f"""
 [server]
@@ -121,12 +145,11 @@ source = {{ type = "replay", file = "package:{DEMO}", rate = 1.0 }}
 [[avatars]]
 name = "child"
 character = "child"
-method = "copy"
+method = "{method}"
 """)
     proc = subprocess.Popen([str(installed / "bin" / "egonorm"), "serve", "--config", str(cfg),
                              "--log-level", "warning"], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, cwd=tmp_path,
-                            env=_env(tmp_path))
+                            stderr=subprocess.PIPE, text=True, cwd=tmp_path, env=env)
     try:
         assert proc.stdout is not None
         url = None

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
-from egonorm_server.cmd_serve import HOST_ENV
+from egonorm_server.cmd_serve import HOST_ENV, PORT_ENV
 from egonorm_server.config import TOKEN_ENV
 
 from benchmarks.warmup import cache_files
@@ -86,14 +86,41 @@ def exec_form(args: str) -> list[str]:
     return value
 
 
-def test_base_image_is_python_311_slim(ins: list[Instruction]) -> None:
+def global_args(ins: list[Instruction]) -> dict[str, str]:
+    """ARGs before the first FROM (usable in FROM lines) with their defaults."""
+    return dict(i.args.partition("=")[::2] for i in ins if i.stage == -1 and i.keyword == "ARG")
+
+
+def test_base_image_is_a_build_argument_defaulting_to_python_311_slim(
+        ins: list[Instruction]) -> None:
     base = [i for i in ins if i.keyword == "FROM"][-1].args.split()[0]
-    assert fnmatch.fnmatch(base, "python:3.11-slim*"), base
+    assert base == "${BASE}", base
+    assert fnmatch.fnmatch(global_args(ins)["BASE"], "python:3.11-slim*")
 
 
-def test_installs_the_package(ins: list[Instruction]) -> None:
-    runs = [i.args for i in final(ins) if i.keyword == "RUN"]
-    assert any(re.search(r"\bpip install (-e )?\.(\s|$)", r) for r in runs), runs
+def test_installs_the_package_not_editable_from_a_removed_copy(
+        ins: list[Instruction]) -> None:
+    """The sources go to /tmp/src, are pip-installed (a regular install) and removed in the
+    same step, so nothing can import egonorm from the working directory /app."""
+    steps = final(ins)
+    runs = [i.args for i in steps if i.keyword == "RUN"]
+    install = [r for r in runs if re.search(r'\bpip install "?/tmp/src(\[[\w,]+\])?"?(\s|$)', r)]
+    assert install and "rm -rf /tmp/src" in install[0], runs
+    assert "-e" not in shlex.split(install[0])
+    for i in steps:
+        if i.keyword == "COPY" and "--from" not in i.args:
+            srcs, dst = i.args.split()[:-1], i.args.split()[-1]
+            if any(s.split("/")[0] in ("egonorm_core", "server", "benchmarks", "pyproject.toml")
+                   or s.startswith("clients/python") for s in srcs):
+                assert dst.startswith("/tmp/src"), i.args
+
+
+def test_healthcheck_reads_the_port_variable(ins: list[Instruction]) -> None:
+    (hc,) = [i for i in final(ins) if i.keyword == "HEALTHCHECK"]
+    assert "8765" not in hc.args and "EGONORM_PORT" in hc.args
+    assert env_of(ins).get(PORT_ENV) == "8765"
+    argv = exec_form(hc.args.split("CMD", 1)[1].strip())
+    assert argv[:2] == ["python", "-c"]
 
 
 def test_every_copy_source_exists_and_is_not_ignored(ins: list[Instruction]) -> None:
