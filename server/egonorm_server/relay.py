@@ -220,14 +220,15 @@ class Relay:
             entries = []
             for data in bundle["poses"]:
                 pose = msgpack.unpackb(data, raw=False)
-                entries.append((str(pose["avatar"]), bytes(data), float(pose["t_ingest"])))
+                entries.append((str(pose["avatar"]), bytes(data)))
         except (ValueError, KeyError, TypeError, msgpack.UnpackException) as e:
             self.metrics.frames_dropped.inc("bad_frame")
             log.warning("ignored a bad frame bundle on %s: %s", msg.subject, e)
             return
         hub = self.hub
-        for stream, data, t_ingest in entries:
-            hub.publish_encoded(stream, data, t_ingest)
+        for stream, data in entries:
+            # t_ingest is on the origin's clock (another machine's, maybe): no "total" stage
+            hub.publish_encoded(stream, data)
         self.frames += 1
         hub.flush()
 

@@ -104,7 +104,9 @@ def test_installs_the_package_not_editable_from_a_removed_copy(
     same step, so nothing can import egonorm from the working directory /app."""
     steps = final(ins)
     runs = [i.args for i in steps if i.keyword == "RUN"]
-    install = [r for r in runs if re.search(r'\bpip install "?/tmp/src(\[[\w,]+\])?"?(\s|$)', r)]
+    pattern = (r'\bpip install (\$\{PIP_CERT:\+--cert "\$PIP_CERT"\} )?'
+               r'"?/tmp/src(\[[\w,]+\])?"?(\s|$)')
+    install = [r for r in runs if re.search(pattern, r)]
     assert install and "rm -rf /tmp/src" in install[0], runs
     assert "-e" not in shlex.split(install[0])
     for i in steps:
@@ -113,6 +115,15 @@ def test_installs_the_package_not_editable_from_a_removed_copy(
             if any(s.split("/")[0] in ("egonorm_core", "server", "benchmarks", "pyproject.toml")
                    or s.startswith("clients/python") for s in srcs):
                 assert dst.startswith("/tmp/src"), i.args
+
+
+def test_web_stage_takes_a_prepared_base(ins: list[Instruction]) -> None:
+    """``WEB_BASE`` may already hold ``/web/node_modules`` (.ci/container's local base)."""
+    assert global_args(ins)["WEB_BASE"].startswith("node:")
+    web = [i for i in ins if i.stage == 0]
+    assert web[0].keyword == "FROM" and web[0].args.startswith("${WEB_BASE}")
+    (npm,) = [i.args for i in web if i.keyword == "RUN"]
+    assert "[ -d node_modules/three ]" in npm and "npm ci" in npm
 
 
 def test_healthcheck_reads_the_port_variable(ins: list[Instruction]) -> None:
