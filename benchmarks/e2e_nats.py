@@ -111,7 +111,7 @@ class RelayProcess:
         self.stderr_path = log_dir / f"relay-{index}.stderr.txt"
         self._stderr = self.stderr_path.open("w")
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "egonorm_server.cli", "relay", "--nats", nats_url,
+            [sys.executable, "-m", "egonorm_cli", "relay", "--nats", nats_url,
              "--listen", "127.0.0.1:0", "--log-level", "warning"], stdout=subprocess.PIPE,
             stderr=self._stderr, stdin=subprocess.DEVNULL, text=True, env=_child_env(),
             start_new_session=True)

@@ -20,13 +20,16 @@ from typing import Any
 from websockets.asyncio.server import Server
 
 from egonorm_core.bvh import BvhClip, clip_to_motion, read_bvh
-from egonorm_core.character import Character
+from egonorm_core.character import Character, with_body
+from egonorm_core.mesh_body import AvatarCharacter
 from egonorm_core.retarget import Retargeter, RetargeterGroup
 from egonorm_core.skeleton import Motion
 
 from . import calibration as calib
+from .body_calibration import MAX_SECONDS, FrameRecorder, body_file_path, fit_recording
+from .body_file import BodyFileError, apply_body_file, write_body_file
 from .broadcast import Hub, start_server
-from .characters import load_character, performer_from_clip
+from .characters import calibration_pose, load_character, performer_from_clip
 from .config import (
     AvatarConfig,
     BvhOutputConfig,
@@ -39,7 +42,7 @@ from .config import (
     is_loopback,
 )
 from .errors import ConfigError
-from .httpd import HttpRoutes
+from .httpd import AvatarFile, HttpRoutes
 from .ingest.adapters import BvhReplaySource, Decoder, SerialSource, UdpSource
 from .ingest.axis import AxisBinaryDecoder, AxisStringDecoder
 from .ingest.bvhlines import BvhLinesDecoder
@@ -47,9 +50,10 @@ from .ingest.native import NativeDecoder
 from .ingest.vmc import VmcDecoder
 from .metrics import Metrics
 from .nats_link import NatsPublisher
-from .outputs import BvhRecorder, VmcSender
+from .outputs import BvhRecorder, VmcSender, calibration_origin
 from .pipeline import PerformerRuntime, Pipeline, performer_stream
 from .protocol import avatar_info, encode_hello, performer_info
+from .source_watch import watch
 from .tasks import cancel_and_wait
 
 log = logging.getLogger("egonorm.app")
@@ -97,11 +101,14 @@ class App:
         self.vmc: list[VmcSender] = []
         #: the NATS publisher when ``[cluster] nats`` is set
         self.nats: NatsPublisher | None = None
+        self._vmc_origin: list[tuple[str, VmcSender]] = []   # (performer, sender) to re-origin
         self.port = 0
         self.started_at = clock()
         self._base: dict[str, Character] = {}
         self._clips: dict[str, BvhClip] = {}
         self._avatars: dict[str, Character] = {}
+        self._calib_pose: dict[str, tuple[Any, Any]] = {}    # raw calibration frame
+        self._performers: dict[str, Character] = {}
         self._tasks: list[asyncio.Task[None]] = []
         self._calib_lock = asyncio.Lock()
         self.token_file: Path | None = None
@@ -115,7 +122,13 @@ class App:
         clip = read_bvh(p.skeleton)
         self._clips[p.name] = clip
         base = performer_from_clip(clip, p.units, p.calibration_frame, name=p.name)
+        if p.body is not None:
+            try:
+                base = apply_body_file(base, p.body)
+            except BodyFileError as e:
+                raise ConfigError(f"performer {p.name}: body: {e}") from None
         self._base[p.name] = base
+        self._calib_pose[p.name] = calibration_pose(clip, p.units, p.calibration_frame)
         return base
 
     def _retargeters(self, performer: str, character: Character
@@ -149,10 +162,12 @@ class App:
             if cal is not None:
                 try:
                     character = calib.calibrated(character, cal)
+                    self._calib_pose[p.name] = (cal.rotations, cal.translations)
                     log.info("performer %s: calibration loaded from %s", p.name,
                              self.calibration_file)
                 except ValueError as e:
                     log.warning("performer %s: stored calibration ignored: %s", p.name, e)
+            self._performers[p.name] = character
             rt = PerformerRuntime(p.name, character, self._retargeters(p.name, character),
                                   self.clock, self.config.server.stale_after_s)
             runtimes.append(rt)
@@ -177,8 +192,27 @@ class App:
                 self.recorders.append(BvhRecorder(a.name, ch, o.path, clip.frame_time,
                                                   clip.frame_time_text))
             elif isinstance(o, VmcOutputConfig):
-                self.vmc.append(VmcSender(a.name, ch, o.host, o.port, self.metrics,
-                                          self.clock))
+                sender = VmcSender(a.name, ch, o.host, o.port, self.metrics, self.clock,
+                                   o.max_datagram)
+                self.vmc.append(sender)
+                if o.origin == "calibration":
+                    self._vmc_origin.append((a.performer, sender))
+                    sender.set_origin(calibration_origin(self._performers[a.performer], ch,
+                                                         *self._calib_pose[a.performer]))
+
+    def _vmc_origins(self, performer: str) -> None:
+        """Move the calibration origin of the VMC outputs of ``performer``'s avatars."""
+        for p, sender in self._vmc_origin:
+            if p == performer:
+                sender.set_origin(calibration_origin(self._performers[performer],
+                                                     self._avatars[sender.avatar],
+                                                     *self._calib_pose[performer]))
+
+    def _avatar_files(self) -> dict[str, AvatarFile]:
+        """The model files of the avatars read from VRM/glTF files, for the viewer."""
+        return {name: AvatarFile(Path(ch.model_path), ch.model_kind, ch.joint_nodes)
+                for name, ch in self._avatars.items()
+                if isinstance(ch, AvatarCharacter) and ch.model_path}
 
     def _decoder(self, p: PerformerConfig, fmt: str, stream: bool) -> Decoder:
         srv = self.config.server
@@ -230,6 +264,7 @@ class App:
             self.sources[name] = src
             self.metrics.source_stale.set_function(_stale_reader(src), name)
         self.metrics.collectors.append(self._collect)
+        self._tasks.append(asyncio.create_task(watch(self.sources), name="source-watch"))
 
     def _replay_motion(self, p: PerformerConfig, s: ReplaySourceConfig) -> Motion:
         clip = self._clips[p.name] if s.file == p.skeleton else read_bvh(s.file)
@@ -271,10 +306,12 @@ class App:
             if calib.write_token_file(path, self.control_token):
                 self.token_file = path
         self.routes = HttpRoutes(web_root=srv.web_root, metrics=self.metrics,
-                                 health=self.health, control=self.calibrate, host=srv.host,
+                                 health=self.health, control=self.calibrate,
+                                 control_body=self.calibrate_body, host=srv.host,
                                  ws_token=srv.token, control_token=self.control_token,
                                  control_loopback_only=loopback_only,
-                                 allowed_origins=srv.allowed_origins)
+                                 allowed_origins=srv.allowed_origins,
+                                 avatar_files=self._avatar_files())
         self.server = await start_server(self.hub, srv.host, srv.port, srv.max_message_bytes,
                                          self.routes.process_request)
         self.port = int(next(iter(self.server.sockets)).getsockname()[1])
@@ -346,6 +383,9 @@ class App:
                                          frame.translations.astype(float).copy(), rt.last_seq)
             character, rts = await asyncio.to_thread(self._recalibrate, performer, cal)
             rt.replace(character, rts)
+            self._performers[performer] = character
+            self._calib_pose[performer] = (cal.rotations, cal.translations)
+            self._vmc_origins(performer)
             chars = {n: (character if n == performer else r.character)
                      for n, r in self.pipeline.performers.items()}
             self._hello(chars, resend=True)
@@ -358,6 +398,63 @@ class App:
         return {"performer": performer, "seq": cal.seq,
                 "saved": str(self.calibration_file) if self.calibration_file else None,
                 "avatars": [a for a, _ in rts]}
+
+    def _warm(self, performer: str, character: Character) -> list[tuple[str, Retargeter]]:
+        rts = self._retargeters(performer, character)
+        for _, rt in rts:
+            rt.warmup()
+        return rts
+
+    async def calibrate_body(self, performer: str, seconds: float) -> dict[str, Any]:
+        """Record ``seconds`` of the performer, fit its body model from the touches in them
+        (docs/calibration.md) and use it from the next frame on; the body file is saved
+        beside the configuration (:func:`~egonorm_server.body_calibration.body_file_path`).
+
+        Raises:
+            KeyError: no such performer. LookupError: no frames arrived. ValueError: a bad
+            duration, no detectable holds, or an absurd fit (the message says which).
+        """
+        assert self.pipeline is not None
+        rt = self.pipeline.performers.get(performer)
+        if rt is None:
+            raise KeyError(f"no performer {performer!r}; performers are: "
+                           f"{', '.join(self.pipeline.performers)}")
+        if not 0.0 < seconds <= MAX_SECONDS:
+            raise ValueError(f"seconds: expected a duration in (0, {MAX_SECONDS:g}], "
+                             f"got {seconds:g}")
+        async with self._calib_lock:
+            rec = FrameRecorder(performer_stream(performer))
+            self.pipeline.sinks.append(rec)
+            try:
+                await self.sleep(seconds)
+            finally:
+                self.pipeline.sinks.remove(rec)
+            clip = self._clips.get(performer)
+            motion = rec.motion(rt.character, clip.frame_time if clip is not None else 1 / 60)
+            live = await asyncio.to_thread(fit_recording, rt.character, motion)
+            rts = await asyncio.to_thread(self._warm, performer, live.character)
+            rt.replace(live.character, rts)
+            self._performers[performer] = live.character
+            self._base[performer] = with_body(self._base[performer], live.result.params)
+            self._hello({n: (live.character if n == performer else r.character)
+                         for n, r in self.pipeline.performers.items()}, resend=True)
+            r = live.result
+            saved = None
+            if self.config.path is not None:
+                path = body_file_path(self.config.path, performer)
+                holds = [{"hand": h.hand, "place": h.place, "seconds": round(h.duration, 2),
+                          "residual_mm": round(float(1000 * g), 2)}
+                         for h, g in zip(r.holds, r.residuals, strict=True)]
+                await asyncio.to_thread(write_body_file, path, r.params,
+                                        live.character.skeleton.names,
+                                        f"live recording of {performer}", holds,
+                                        f"performer body of {performer}, fitted live; metres")
+                saved = str(path)
+        log.info("performer %s: body fitted live (%s)", performer, live.summary)
+        return {"performer": performer, "frames": motion.num_frames, "holds": live.summary,
+                "residuals_mm": [round(float(1000 * g), 2) for g in r.residuals],
+                "body": {k: round(v, 6) for k, v in r.values.items()}, "saved": saved,
+                "notes": list(r.notes)}
 
     def health(self) -> dict[str, Any]:
         """The ``/healthz`` body."""

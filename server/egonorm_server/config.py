@@ -4,7 +4,8 @@ Everything the server reads from its configuration file is decided here; every e
 :class:`~egonorm_server.errors.ConfigError` naming the file, the key path (``avatars[1].method``)
 and what was expected. Unknown keys are errors (a typo must not silently become a default).
 
-Paths (``skeleton``, ``source.file``, ``character`` when it names a file, ``outputs[].path``)
+Paths (``skeleton``, ``source.file``, ``body``, ``character`` when it names a file,
+``outputs[].path``)
 are relative to the directory of the configuration file. A value starting with ``package:``
 names a file inside an installed Python package instead, located with
 :mod:`importlib.resources`: ``package:egonorm_core/data/cmu_143_35_macarena.bvh`` is the demo
@@ -32,6 +33,7 @@ from typing import Any
 
 from egonorm_core.methods import DEFAULT_METHOD, METHODS, MethodSettings
 
+from .config_cluster import ClusterConfig, parse_cluster
 from .config_reader import REQUIRED as _REQUIRED
 from .config_reader import Reader as _Reader
 from .errors import ConfigError
@@ -48,6 +50,7 @@ UDP_FORMATS: tuple[str, ...] = ("native", "axis-bin", "axis-str", "vmc")
 SERIAL_FORMATS: tuple[str, ...] = ("bvhlines", "axis-str", "axis-bin")
 RETARGET_PLACES: tuple[str, ...] = ("auto", "loop", "thread")
 VMC_DEFAULT_PORT = 39539
+VMC_ORIGINS: tuple[str, ...] = ("calibration", "world")
 
 
 def repo_root() -> Path:
@@ -154,6 +157,8 @@ class PerformerConfig:
         units: units of ``skeleton``: ``"auto"``, ``"m"``, ``"cm"``, ``"mm"``, ``"inch"`` or
             metres per file unit.
         source: where the frames come from.
+        body: the performer's fitted body file (``egonorm calibrate-body``), None: the
+            body model derived from the skeleton.
     """
 
     name: str
@@ -161,6 +166,7 @@ class PerformerConfig:
     calibration_frame: int | str
     units: str | float
     source: SourceConfig
+    body: Path | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -177,11 +183,16 @@ class AvatarConfig:
 
 @dataclass(frozen=True, slots=True)
 class VmcOutputConfig:
-    """``{type = "vmc", avatar, host, port}``: VMC/OSC bundles over UDP."""
+    """``{type = "vmc", avatar, host, port, origin, max_datagram}``: VMC/OSC bundles over
+    UDP. ``origin = "calibration"`` (default): the sent Hips position is relative to where
+    the avatar's hips stood in the performer's calibration pose (on the floor); ``"world"``:
+    the capture volume's origin. ``max_datagram``: bytes per datagram (default 1200)."""
 
     avatar: str
     host: str = "127.0.0.1"
     port: int = VMC_DEFAULT_PORT
+    origin: str = "calibration"
+    max_datagram: int = 1200
     type: str = field(default="vmc", init=False)
 
 
@@ -195,21 +206,6 @@ class BvhOutputConfig:
 
 
 OutputConfig = VmcOutputConfig | BvhOutputConfig
-
-
-@dataclass(frozen=True, slots=True)
-class ClusterConfig:
-    """``[cluster]``: the optional NATS scale-out (docs/operations.md, "Relays").
-
-    Attributes:
-        nats: NATS server URL(s), comma-separated (``nats://host:4222``); None (the
-            default): no NATS, the server serves its own clients only.
-        subject_prefix: subjects are ``<prefix>.frames.<performer>``, ``<prefix>.hello``
-            (see :mod:`egonorm_server.nats_link`).
-    """
-
-    nats: str | None = None
-    subject_prefix: str = "egonorm"
 
 
 @dataclass(frozen=True, slots=True)
@@ -313,31 +309,6 @@ def _server(r: _Reader, base_dir: Path, env: Mapping[str, str]) -> ServerConfig:
     return srv
 
 
-def check_nats_url(url: object, fail: Any) -> str:
-    """A NATS URL list (``nats://``, ``tls://``, ``ws://`` or ``wss://`` URLs, comma-separated);
-    ``fail(expected, got)`` builds the error."""
-    if not isinstance(url, str) or not url:
-        raise fail("a NATS URL like 'nats://127.0.0.1:4222'", url)
-    for part in url.split(","):
-        scheme, sep, rest = part.strip().partition("://")
-        if not sep or scheme not in ("nats", "tls", "ws", "wss") or not rest:
-            raise fail("NATS URLs like 'nats://127.0.0.1:4222' (comma-separated)", url)
-    return url
-
-
-def _cluster(r: _Reader) -> ClusterConfig:
-    from .nats_link import PREFIX_RE
-
-    d = ClusterConfig()
-    url = r.get("nats", None)
-    if url is not None:
-        url = check_nats_url(url, lambda expected, got: r.fail("nats", expected, got))
-    prefix = r.string("subject_prefix", d.subject_prefix)
-    if not PREFIX_RE.match(prefix):
-        raise r.fail("subject_prefix", "dot-separated tokens of A-Z a-z 0-9 _ -", prefix)
-    return ClusterConfig(url, prefix)
-
-
 def _source(r: _Reader, base_dir: Path) -> SourceConfig:
     kind = r.get("type")
     if kind == "replay":
@@ -373,12 +344,14 @@ def _performer(r: _Reader, base_dir: Path) -> PerformerConfig:
             isinstance(units, str) and units not in ("auto", "m", "cm", "mm", "inch")) or (
             not isinstance(units, str) and not (math.isfinite(units) and units > 0)):
         raise r.fail("units", "'auto', 'm', 'cm', 'mm', 'inch' or metres per file unit", units)
+    body = r.path("body", base_dir, resolve_path) if "body" in r.table else None
     return PerformerConfig(name, skeleton, cf, units if isinstance(units, str) else float(units),
-                           src)
+                           src, body)
 
 
 def _character_spec(value: str, base_dir: Path) -> str:
-    looks_like_path = value.lower().endswith((".toml", ".bvh")) or "/" in value or \
+    looks_like_path = value.lower().endswith((".toml", ".bvh", ".vrm", ".glb", ".gltf")) or \
+        "/" in value or \
         value.startswith("package:")
     return str(resolve_path(value, base_dir)) if looks_like_path else value
 
@@ -412,9 +385,12 @@ def _avatar(r: _Reader, base_dir: Path, performers: list[str]) -> AvatarConfig:
 def _output(r: _Reader, base_dir: Path, avatars: list[str]) -> OutputConfig:
     kind = r.get("type")
     if kind == "vmc":
-        r = _Reader(r.where, r.table, r.keypath, ("type", "avatar", "host", "port"))
+        r = _Reader(r.where, r.table, r.keypath,
+                    ("type", "avatar", "host", "port", "origin", "max_datagram"))
         out: OutputConfig = VmcOutputConfig(r.string("avatar"), r.string("host", "127.0.0.1"),
-                                            r.integer("port", VMC_DEFAULT_PORT, 1, 65535))
+                                            r.integer("port", VMC_DEFAULT_PORT, 1, 65535),
+                                            r.string("origin", "calibration", VMC_ORIGINS),
+                                            r.integer("max_datagram", 1200, 576, 65507))
     elif kind == "bvh":
         r = _Reader(r.where, r.table, r.keypath, ("type", "avatar", "path"))
         out = BvhOutputConfig(r.string("avatar"), r.path("path", base_dir, resolve_path))
@@ -456,7 +432,7 @@ def parse_config(doc: Mapping[str, Any], where: str = "<config>",
     performers = []
     for i, t in enumerate(top.tables("performers")):
         r = _Reader(where, t, f"performers[{i}]",
-                    ("name", "skeleton", "calibration_frame", "units", "source"))
+                    ("name", "skeleton", "calibration_frame", "units", "source", "body"))
         performers.append(_performer(r, base))
     if not performers:
         raise ConfigError(f"{where}: performers: expected at least one [[performers]] table")
@@ -471,9 +447,10 @@ def parse_config(doc: Mapping[str, Any], where: str = "<config>",
     _unique(where, "avatars", anames)
     outputs = []
     for i, t in enumerate(top.tables("outputs")):
-        r = _Reader(where, t, f"outputs[{i}]", ("type", "avatar", "host", "port", "path"))
+        r = _Reader(where, t, f"outputs[{i}]",
+                    ("type", "avatar", "host", "port", "path", "origin", "max_datagram"))
         outputs.append(_output(r, base, anames))
-    cluster = _cluster(top.sub("cluster", ("nats", "subject_prefix"), {}))
+    cluster = parse_cluster(top.sub("cluster", ("nats", "subject_prefix"), {}))
     return Config(server, tuple(performers), tuple(avatars), tuple(outputs), cluster=cluster)
 
 

@@ -18,7 +18,7 @@ from typing import Any
 import msgpack
 import pytest
 import yaml
-from egonorm_server import cmd_relay
+from egonorm_cli import cmd_relay
 from websockets.asyncio.client import connect
 
 from benchmarks.e2e_nats import free_port, nats_server_binary
@@ -82,7 +82,7 @@ def _argv(service: dict[str, Any], nats_url: str) -> list[str]:
                                                             str(REPO / "configs"))
             for a in service["command"]]
     assert argv[0] == "egonorm"
-    return [sys.executable, "-m", "egonorm_server.cli", *argv[1:]]
+    return [sys.executable, "-m", "egonorm_cli", *argv[1:]]
 
 
 def _health(port: int) -> dict[str, Any]:

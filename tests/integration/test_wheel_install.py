@@ -55,7 +55,7 @@ def installed(tmp_path_factory: pytest.TempPathFactory) -> Path:
     wheels = list(dist.glob("egonorm-*.whl"))
     assert len(wheels) == 1, wheels
     names = zipfile.ZipFile(wheels[0]).namelist()
-    for module in ("egonorm_server/ingest/native.py", "egonorm_server/cli.py",
+    for module in ("egonorm_server/ingest/native.py", "egonorm_cli/cli.py",
                    "egonorm_core/data/cmu_143_35_macarena.bvh", "egonorm_client/__init__.py",
                    "benchmarks/warmup.py"):
         assert module in names, f"{module} missing from the wheel"

@@ -7,9 +7,10 @@ import argparse
 from pathlib import Path
 
 import pytest
-from egonorm_server import cmd_relay, cmd_serve
-from egonorm_server.cli import main
-from egonorm_server.config import ClusterConfig, parse_config
+from egonorm_cli import cmd_relay, cmd_serve
+from egonorm_cli.cli import main
+from egonorm_server.config import parse_config
+from egonorm_server.config_cluster import ClusterConfig
 from egonorm_server.errors import ConfigError, UserError
 from egonorm_server.nats_link import frames_subject, subject_token
 

@@ -16,7 +16,7 @@ from typing import Any
 import msgpack
 import pytest
 from egonorm_server.app import App
-from egonorm_server.config import ClusterConfig
+from egonorm_server.config_cluster import ClusterConfig
 from egonorm_server.ingest.native import encode_frame
 from egonorm_server.relay import Relay
 from live_helpers import demo_motion, started, udp_config, wait_for, ws_connect

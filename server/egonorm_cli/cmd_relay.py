@@ -16,10 +16,12 @@ import os
 import signal
 import sys
 
-from .cmd_serve import HOST_ENV, PORT_ENV
-from .config import MIN_TOKEN_LENGTH, TOKEN_ENV, check_nats_url, is_loopback
-from .errors import UserError
-from .nats_link import DEFAULT_PREFIX, PREFIX_RE
+from egonorm_server.config import MIN_TOKEN_LENGTH, TOKEN_ENV, is_loopback
+from egonorm_server.config_cluster import check_nats_url
+from egonorm_server.errors import UserError
+from egonorm_server.nats_link import DEFAULT_PREFIX, PREFIX_RE
+
+from egonorm_cli.cmd_serve import HOST_ENV, PORT_ENV
 
 NAME = "relay"
 HELP = "serve WebSocket clients from a server's NATS feed (scale-out)"
@@ -77,7 +79,7 @@ def resolve(args: argparse.Namespace) -> dict[str, object]:
 
 async def relay(options: dict[str, object]) -> int:
     """Run until SIGINT/SIGTERM."""
-    from .relay import Relay
+    from egonorm_server.relay import Relay
 
     loop = asyncio.get_running_loop()
     stop = asyncio.Event()
