@@ -5,6 +5,10 @@ Sends ``POST /control/calibrate?performer=NAME`` (with ``--body``:
 ``/control/calibrate-body?performer=NAME&seconds=S``) with ``Authorization: Bearer <token>``
 to a running server. The token is ``--token``, else ``$EGONORM_TOKEN``, else the per-run
 token file the server wrote beside its configuration (``--config``; loopback servers only).
+
+A live source's calibration is stored beside the server's configuration and used by later
+starts (the answer says which file to delete to undo it); a replayed file's is for the
+running server only, so one command cannot spoil later demo runs.
 """
 
 from __future__ import annotations
@@ -88,6 +92,11 @@ def run(args: argparse.Namespace) -> int:
         print("fitted body (m): " + ", ".join(f"{k} {v:g}" for k, v in body["body"].items())
               + (f"; saved to {body['saved']}" if body.get("saved") else ""))
         return 0
-    print(f"calibrated performer {body.get('performer')} from frame {body.get('seq')}"
-          + (f"; saved to {body['saved']}" if body.get("saved") else ""))
+    who = f"calibrated performer {body.get('performer')} from frame {body.get('seq')}"
+    if body.get("saved"):
+        print(f"{who}; stored in {body['saved']}: later starts of this config use it "
+              f"(to undo: delete that file and restart the server)")
+    else:
+        print(f"{who} ({body.get('note') or 'for this run only'}; nothing stored: restart "
+              "the server to undo)")
     return 0

@@ -245,7 +245,9 @@ def test_a_relay_client_that_never_reads_stays_bounded(tmp_path: Path,
                 slow = await asyncio.to_thread(SlowClient, relay.port)
                 async with await ws_connect(relay.port) as fast:
                     await subscribe_all(fast)
-                    await wait_for(lambda: len(relay.hub.clients) == 2)
+                    # both connected and the fast one's subscribe applied: the other is slow
+                    await wait_for(lambda: len(relay.hub.clients) == 2
+                                   and subscribed(relay.hub, 1)())
                     slow_s = next(c for c in relay.hub.clients if c.subscribed is None)
                     assert slow_s.connection is not None
                     slow_s.connection.transport.get_extra_info("socket").setsockopt(
