@@ -125,15 +125,19 @@ def _child_env() -> dict[str, str]:
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     env.pop("EGONORM_HOST", None)  # loopback, no token: the generated config decides
     env.pop("EGONORM_TOKEN", None)
+    env.pop("EGONORM_PORT", None)  # the generated config's port 0
+    env.pop("EGONORM_NATS", None)
     env["PYTHONPATH"] = os.pathsep.join([str(REPO), *filter(None, [env.get("PYTHONPATH")])])
     return env
 
 
 def write_config(directory: Path, avatars: Sequence[str] = AVATARS,
-                 method: str = "egonorm") -> Path:
-    """The server configuration of the benchmark (see the module docstring)."""
+                 method: str = "egonorm", nats_url: str | None = None) -> Path:
+    """The server configuration of the benchmark (see the module docstring); with
+    ``nats_url`` it publishes to that NATS server (``[cluster]``)."""
     lines = ["[server]", 'host = "127.0.0.1"', "port = 0", 'retarget_place = "auto"',
              "max_clients = 1024", "",  # the settings go up to 128 clients (default cap 64)
+             *(["[cluster]", f'nats = "{nats_url}"', ""] if nats_url else []),
              "[[performers]]", f'name = "{PERFORMER}"', f'skeleton = "{SKELETON}"',
              "calibration_frame = 0", 'units = "auto"',
              'source = { type = "udp", host = "127.0.0.1", port = 0, format = "native" }', ""]

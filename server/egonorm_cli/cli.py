@@ -36,7 +36,7 @@ USER_ERRORS = (UserError, BvhError, UnitsError, HumanoidMapError, SkeletonError,
 BROKEN_PIPE_STATUS = 141
 
 COMMANDS = ("retarget", "inspect", "characters", "serve", "send", "calibrate", "client",
-            "bench", "evaluate", "calibrate_body")
+            "bench", "evaluate", "calibrate_body", "relay")
 
 
 _NUMBER = re.compile(r"^-\d|^-\.\d")

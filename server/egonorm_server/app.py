@@ -39,9 +39,9 @@ from .config import (
     SerialSourceConfig,
     UdpSourceConfig,
     VmcOutputConfig,
-    is_loopback,
 )
 from .errors import ConfigError, os_error_as
+from .health import health_of
 from .httpd import AvatarFile, HttpRoutes
 from .ingest._bounds import FrameBounds
 from .ingest.adapters import BvhReplaySource, Decoder, SerialSource, UdpSource
@@ -50,6 +50,7 @@ from .ingest.bvhlines import BvhLinesDecoder
 from .ingest.native import NativeDecoder
 from .ingest.vmc import VmcDecoder
 from .metrics import Metrics
+from .nats_link import NatsPublisher
 from .outputs import BvhRecorder, VmcSender, calibration_origin
 from .pipeline import PerformerRuntime, Pipeline, performer_stream
 from .protocol import avatar_info, encode_hello, performer_info
@@ -99,6 +100,8 @@ class App:
         self.source_addresses: dict[str, tuple[str, int]] = {}
         self.recorders: list[BvhRecorder] = []
         self.vmc: list[VmcSender] = []
+        #: the NATS publisher when ``[cluster] nats`` is set
+        self.nats: NatsPublisher | None = None
         self._vmc_origin: list[tuple[str, VmcSender]] = []   # (performer, sender) to re-origin
         self.port = 0
         self.started_at = clock()
@@ -311,7 +314,12 @@ class App:
         self._outputs()
         self.pipeline.sinks = [self.hub.publish, *self.recorders, *self.vmc]
         self.pipeline.frame_done = [self.hub.flush]
-        self.hub.flush_each_frame = True
+        if self.config.cluster.nats:
+            self.nats = NatsPublisher(self.config.cluster.nats,
+                                      self.config.cluster.subject_prefix, self.metrics,
+                                      lambda: self.hub.hello)
+            self.hub.frame_listeners.append(self.nats.offer_frame)
+            await self.nats.start()
         loopback_only = srv.token is None
         self.routes = HttpRoutes(web_root=srv.web_root, metrics=self.metrics,
                                  health=self.health, control=self.calibrate,
@@ -356,6 +364,9 @@ class App:
         self.sources.clear()
         if self.pipeline is not None:
             await self.pipeline.stop()
+        if self.nats is not None:
+            await self.nats.stop()
+            self.nats = None
         for r in self.recorders:
             r.close()
         for v in self.vmc:
@@ -411,6 +422,8 @@ class App:
             chars = {n: (character if n == performer else r.character)
                      for n, r in self.pipeline.performers.items()}
             self._hello(chars, resend=True)
+            if self.nats is not None:
+                self.nats.hello_changed()
             saved = self.calibration_file if self._persists(performer) else None
             if saved is not None:
                 await asyncio.to_thread(calib.save_calibration, saved, performer, cal)
@@ -481,20 +494,5 @@ class App:
                 "notes": list(r.notes)}
 
     def health(self) -> dict[str, Any]:
-        """The ``/healthz`` body."""
-        sources: dict[str, Any] = {}
-        for name, src in self.sources.items():
-            last = src.last_frame_time
-            sources[name] = {"type": self.config.performer(name).source.type,
-                             "stale": bool(src.stale), "frames": src.stats.frames,
-                             "decode_errors": src.stats.errors_total,
-                             "last_frame_age_s": None if last is None else self.clock() - last}
-        perf = {} if self.pipeline is None else {
-            n: {"place": r.place, "step_us": round(r.step_cost_s * 1e6, 1),
-                "avatars": [a for a, _ in r.retargeters], "seq": r.last_seq}
-            for n, r in self.pipeline.performers.items()}
-        return {"status": "ok", "uptime_s": self.clock() - self.started_at,
-                "sources": sources, "performers": perf, "clients": self.hub.snapshot(),
-                "recordings": [{"avatar": r.avatar, "path": str(r.path), "frames": r.frames}
-                               for r in self.recorders],
-                "loopback": is_loopback(self.config.server.host)}
+        """The ``/healthz`` body (:func:`egonorm_server.health.health_of`)."""
+        return health_of(self)

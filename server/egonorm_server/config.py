@@ -34,6 +34,7 @@ from typing import Any
 
 from egonorm_core.methods import DEFAULT_METHOD, METHODS, MethodSettings
 
+from .config_cluster import ClusterConfig, parse_cluster
 from .config_reader import REQUIRED as _REQUIRED
 from .config_reader import Reader as _Reader
 from .config_server import MIN_TOKEN_LENGTH as MIN_TOKEN_LENGTH
@@ -191,6 +192,7 @@ class Config:
     avatars: tuple[AvatarConfig, ...]
     outputs: tuple[OutputConfig, ...] = ()
     path: Path | None = None
+    cluster: ClusterConfig = ClusterConfig()
 
     def performer(self, name: str) -> PerformerConfig:
         """The performer called ``name``; the KeyError lists the known ones."""
@@ -353,7 +355,7 @@ def parse_config(doc: Mapping[str, Any], where: str = "<config>",
         ConfigError: the message names ``where``, the key path and what was expected.
     """
     base = base_dir if base_dir is not None else Path.cwd()
-    top = _Reader(where, doc, "", ("server", "performers", "avatars", "outputs"))
+    top = _Reader(where, doc, "", ("server", "performers", "avatars", "outputs", "cluster"))
     keys = tuple(f.name for f in dataclasses.fields(ServerConfig))
     server = server_section(top.sub("server", keys, {}), base,
                             os.environ if env is None else env, resolve_path)
@@ -379,7 +381,8 @@ def parse_config(doc: Mapping[str, Any], where: str = "<config>",
         r = _Reader(where, t, f"outputs[{i}]",
                     ("type", "avatar", "host", "port", "path", "origin", "max_datagram"))
         outputs.append(_output(r, base, anames))
-    return Config(server, tuple(performers), tuple(avatars), tuple(outputs))
+    cluster = parse_cluster(top.sub("cluster", ("nats", "subject_prefix"), {}))
+    return Config(server, tuple(performers), tuple(avatars), tuple(outputs), cluster=cluster)
 
 
 def load_config(path: str | os.PathLike[str], env: Mapping[str, str] | None = None) -> Config:
