@@ -31,7 +31,7 @@ from benchmarks.stats import summary_us, table
 from egonorm_core.body import body_world
 from egonorm_core.bvh import clip_to_motion, read_bvh
 from egonorm_core.egocentric_ref import decode_ref, encode_ref
-from egonorm_core.methods import METHODS
+from egonorm_core.methods import METHODS, MethodSettings
 from egonorm_core.retarget import Retargeter, RetargeterGroup
 
 REPO = Path(__file__).resolve().parents[1]
@@ -198,6 +198,40 @@ def _mesh_avatar(frames: int, stream: Any) -> list[dict[str, Any]]:
     return out
 
 
+#: egonorm with parts switched off (CMU skeleton onto ``child``): what each part costs
+VARIANTS: tuple[tuple[str, dict[str, Any]], ...] = (
+    ("full (defaults)", {}),
+    ("point effectors (effector_segments = false)", {"effector_segments": False}),
+    ("no penetration/reach or swivel relaxation", {"penetration_relax": False,
+                                                    "swivel_relax": False}),
+    ("no extra right-hand sweep (sweep = false)", {"sweep": False}),
+)
+
+
+def _variants(frames: int, stream: Any) -> list[dict[str, Any]]:
+    """Median step of each :data:`VARIANTS` entry, timed in turns (the same machine state
+    for all), CMU skeleton onto one ``child``."""
+    from egonorm_server.characters import load_character
+
+    motion, perf = _load(CMU)
+    child = load_character("child")
+    rts = {name: Retargeter(perf, child, "egonorm", MethodSettings(**kw))
+           for name, kw in VARIANTS}
+    for rt in rts.values():
+        rt.warmup()
+        _time_steps([rt], motion, 20)
+    samples: dict[str, list[np.ndarray]] = {name: [] for name in rts}
+    for _ in range(5):
+        for name, rt in rts.items():
+            samples[name].append(_time_steps([rt], motion, max(frames // 5, 10)))
+    out = [{"kind": "variant", "variant": name, **summary_us(np.concatenate(v))}
+           for name, v in samples.items()]
+    print(table(out, [("variant", "egonorm, cmu31 -> child", ""),
+                      ("median_us", "median us", ".1f"), ("p99_us", "p99 us", ".1f")]),
+          file=stream)
+    return out
+
+
 def run(quick: bool = False, json_path: str | None = None, pin_cpu: int | None = 0,
         stream: Any = None) -> list[dict[str, Any]]:
     """Run the benchmark; returns (and optionally writes) the records."""
@@ -244,6 +278,7 @@ def run(quick: bool = False, json_path: str | None = None, pin_cpu: int | None =
                     rec["numpy_reference_median_us"] = ref["median_us"]
                     rec["speedup_vs_numpy_reference"] = ref["median_us"] / rec["median_us"]
                 records.append(rec)
+    records.extend(_variants(frames, stream))
     records.extend(_mesh_avatar(frames, stream))
     records.extend(_warmup_times())
     steps = [r for r in records if r["kind"] == "step"]
