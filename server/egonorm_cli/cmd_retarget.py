@@ -11,9 +11,12 @@ from egonorm_server.body_file import apply_body_file
 from egonorm_server.characters import load_character, performer_from_clip
 from egonorm_server.errors import UserError
 
+from egonorm_core.body_fit import BodyFitError, fit_from_motion
 from egonorm_core.bvh import clip_to_motion, motion_to_clip, read_bvh, write_bvh
+from egonorm_core.character import Character
 from egonorm_core.methods import DEFAULT_METHOD, METHODS
 from egonorm_core.retarget import Retargeter
+from egonorm_core.skeleton import Motion
 
 from .cmd_inspect import add_limit_arguments, limits_of
 from .progress import Progress
@@ -38,11 +41,22 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--calibration-frame", type=int, default=None, metavar="N",
                    help="frame of SRC holding the calibration (T-)pose "
                         "(default: frame 0 when it is a T-pose, else the OFFSET pose)")
-    p.add_argument("--performer-body", type=Path, default=None, metavar="BODY.toml",
-                   help="the performer's fitted body (egonorm calibrate-body); its skeleton "
-                        "must be SRC's")
+    p.add_argument("--performer-body", default="motion", metavar="motion|typical|BODY.toml",
+                   help="the performer's body model: fitted from SRC's motion (default; a "
+                        ".bvh target is then fitted from its own file's motion too), the "
+                        "skeleton's typical proportions, or a fitted body file (egonorm "
+                        "calibrate-body) whose skeleton must be SRC's")
     p.add_argument("--quiet", "-q", action="store_true", help="no progress output")
     add_limit_arguments(p)
+
+
+def _fitted(ch: Character, motion: Motion, where: Path) -> Character:
+    """``ch`` with its body fitted from ``motion``; an absurd fit keeps the typical body."""
+    try:
+        return fit_from_motion(ch, motion)[0]
+    except BodyFitError as e:
+        print(f"egonorm {NAME}: {where}: typical body kept: {e}", file=sys.stderr)
+        return ch
 
 
 def run(args: argparse.Namespace) -> int:
@@ -55,9 +69,18 @@ def run(args: argparse.Namespace) -> int:
     performer = performer_from_clip(clip, args.units, args.calibration_frame,
                                     name=src_path.stem)
     motion, _scale, reason = clip_to_motion(clip, args.units)
-    if args.performer_body is not None:
-        performer = apply_body_file(performer, args.performer_body)
     target = load_character(args.target, units=args.target_units)
+    if args.performer_body == "motion":
+        # nothing but the motion is known of this performer: fit its body from it (the legs
+        # apart where they pass, the arms clear of the torso; docs/calibration.md); a BVH
+        # target is fitted from its own motion the same way, so that SRC onto SRC is exact
+        performer = _fitted(performer, motion, src_path)
+        if Path(args.target).suffix.lower() == ".bvh":
+            tclip = read_bvh(Path(args.target), limits_of(args))
+            tmotion, _, _ = clip_to_motion(tclip, target.unit_scale)
+            target = _fitted(target, tmotion, Path(args.target))
+    elif args.performer_body != "typical":
+        performer = apply_body_file(performer, Path(args.performer_body))
     t0 = time.perf_counter()
     rt = Retargeter(performer, target, args.method)
     rt.warmup()
