@@ -9,6 +9,7 @@ import pytest
 from egonorm_cli.cli import main
 from egonorm_server.characters import load_character, performer_from_clip
 
+from egonorm_core.body_fit import fit_from_motion
 from egonorm_core.bvh import clip_to_motion, read_bvh
 from egonorm_core.retarget import Retargeter, world_positions
 
@@ -34,6 +35,8 @@ def test_retarget_writes_target_skeleton_with_same_frames(tmp_path: Path, method
     # the file holds exactly what the Retargeter computes (write precision aside)
     motion, _, _ = clip_to_motion(src)
     perf = performer_from_clip(src, "auto", None, name="thinker")
+    # the CLI's default body: fitted from the clip's motion
+    perf = fit_from_motion(perf, motion)[0]
     want = world_positions(Retargeter(perf, ogre, method).run(motion))
     back, _, _ = clip_to_motion(got, "m")
     assert np.abs(world_positions(back) - want).max() < 1e-9

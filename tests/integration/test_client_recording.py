@@ -154,8 +154,9 @@ def test_recording_equals_offline_retarget(replay_once: ServerProcess, tmp_path:
     for name, character, method in AVATARS:
         target = load_character(character)
         offline = tmp_path / f"offline_{name}.bvh"
+        # the live server's performer has the typical body (no clip to fit it from)
         assert main(["retarget", str(CLIP), "--target", character, "--method", method,
-                     "-o", str(offline), "--quiet"]) == 0
+                     "-o", str(offline), "--quiet", "--performer-body", "typical"]) == 0
         offline_motion = _recorded(offline, target.unit_scale)
         reference = Retargeter(performer, target, method).run(motion)
         got = _recorded(rec / f"{name}.bvh", target.unit_scale)

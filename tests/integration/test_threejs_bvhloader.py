@@ -72,7 +72,8 @@ def test_threejs_bvhloader_matches_egonorm_fk(tmp_path: Path, target: str) -> No
     node = _need_node()
     spec = str(MIXAMO) if target == "mixamo-cm" else target
     out = tmp_path / f"{target}.bvh"
-    assert main(["retarget", str(CLIP), "--target", spec, "-o", str(out), "--quiet"]) == 0
+    assert main(["retarget", str(CLIP), "--target", spec, "-o", str(out), "--quiet",
+                 "--performer-body", "typical"]) == 0
 
     # egonorm's own answer: the same retargeting, in memory, through egonorm's FK
     clip = read_bvh(CLIP)

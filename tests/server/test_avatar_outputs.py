@@ -49,7 +49,7 @@ def test_bvh_in_the_avatars_joint_names(tmp_path: Path, kind: str, name: str) ->
     avatar_file = write_avatar(tmp_path / name, kind)
     out = tmp_path / "out.bvh"
     assert main(["retarget", str(CLIP), "--target", str(avatar_file), "-o", str(out),
-                 "--quiet"]) == 0
+                 "--quiet", "--performer-body", "typical"]) == 0
     avatar = load_character(avatar_file)
     assert isinstance(avatar, AvatarCharacter) and avatar.mesh is not None
     written = read_bvh(out)
