@@ -274,9 +274,9 @@ def solve_frame(src_G: NDArray[np.float64], src_P: NDArray[np.float64],
     """One frame of an IK-based method on the avatar's copy pose (modified in place).
 
     ``limbs_*`` are (4, 3) joint indices (root, middle, end) per effector; ``cap*j`` (K, 2)
-    capsule axis joints; ``order`` the effector solve order (the fifth entry, the extra
-    right-hand sweep, runs only when that hand's importance on the left arm's capsules
-    ``other_arm`` reaches 1 %); ``targets`` (4, 3) receives the
+    capsule axis joints; ``order`` the effector solve order (a fifth entry is the extra
+    right-hand sweep, run on every frame: gating it on the hand's importance on the other
+    arm switched the solution on and off); ``other_arm`` is unused; ``targets`` (4, 3) receives the
     decoded (relaxed) target of each effector [m]; ``do_encode`` False reuses the encoding
     already in the buffers (shared by avatars of one performer). Other arguments as in
     :func:`egonorm_core.egocentric.encode_into`.
@@ -316,14 +316,6 @@ def solve_frame(src_G: NDArray[np.float64], src_P: NDArray[np.float64],
         copyp[e, 2] = P[limbs_t[e, 2], 2]
     for oi in range(order.shape[0]):
         e = order[oi]
-        if oi == 4 and flag != FLAG_MKM:
-            # the extra sweep only matters when the right hand relates to the left arm
-            w_arm = 0.0
-            for k in range(ncomp[1]):
-                if ctype[1, k] == COMP_CAP and other_arm[cidx[1, k]] == 1:
-                    w_arm += lam[1, k]
-            if w_arm < 0.01:
-                continue
         ju, jl, je = limbs_t[e, 0], limbs_t[e, 1], limbs_t[e, 2]
         if flag == FLAG_MKM:
             su, se = limbs_s[e, 0], limbs_s[e, 2]
