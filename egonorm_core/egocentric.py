@@ -42,13 +42,14 @@ P_FLAG = 4
 P_SURFACE = 10
 P_FAR_START = 12
 P_FAR_END = 13
+P_PUSH_SOFT = 14
 #: appended by the pair tables: avatar / performer height, 1 / performer height [1/m]
-P_HRATIO = 14
-P_INV_HEIGHT = 15
+P_HRATIO = 15
+P_INV_HEIGHT = 16
 #: 4 values each: per effector, the gap of its surface to the floor in the calibration
 #: pose (0 for hands) of the performer and of the avatar [m]
-P_FLOOR_GAP_S = 16
-P_FLOOR_GAP_T = 20
+P_FLOOR_GAP_S = 17
+P_FLOOR_GAP_T = 21
 
 _TINY = 1e-12
 CONTACT_EPS = 1e-9

@@ -53,6 +53,11 @@ class MethodSettings:
         effector_segments: hands and feet are segments (wrist along the hand bone, ankle
             towards the toes; ``BodyModel.eff_dir_local`` / ``eff_length``) whose point
             closest to each component relates to it; off: points at the wrist / ankle.
+        push_soft: width of the penetration relaxation's onset [m]: a target ``delta``
+            deeper than its allowed gap to a part is moved out by ``delta^2 / (2 w)`` while
+            ``delta < w`` and by ``delta - w / 2`` beyond, so the push (and the target's
+            velocity) starts smoothly instead of with a kink; at most ``w / 2`` of the
+            intrusion is left. 0: the hard projection onto the allowed gap.
         filter_min_cutoff: One Euro filter on the decoded hand/foot targets: cutoff at
             rest [Hz]; 0 (default) switches it off. Stateful: trades jitter for lag.
         filter_beta: its speed coefficient [s/m]; filter_d_cutoff: its derivative cutoff [Hz].
@@ -72,6 +77,7 @@ class MethodSettings:
     far_start: float = 0.05
     far_end: float = 0.15
     effector_segments: bool = True
+    push_soft: float = 0.003
     filter_min_cutoff: float = 0.0
     filter_beta: float = 0.5
     filter_d_cutoff: float = 1.0
@@ -93,7 +99,7 @@ class MethodSettings:
                          float(self.penetration_relax), float(self.swivel_relax),
                          float(self.sweep), float(self.swivel_steps), self.swivel_step_rad,
                          float(self.surface_gap), self.clearance_keep, self.far_start,
-                         self.far_end])
+                         self.far_end, self.push_soft])
 
     def as_dict(self) -> dict[str, Any]:
         """Plain dict (for reports)."""

@@ -35,6 +35,7 @@ from .egocentric import (
     P_FLOOR_GAP_T,
     P_HRATIO,
     P_INV_HEIGHT,
+    P_PUSH_SOFT,
     decode_effector,
     encode_into,
     segments_into,
@@ -106,6 +107,20 @@ def canonical_path(start: str, end: str, common: set[str]) -> list[str]:
 
 
 @njit
+def _soft_push(depth: float, w: float) -> float:
+    """How far [m] to move a point ``depth`` [m] deeper than allowed: 0 at or below 0,
+    ``depth^2 / (2 w)`` up to ``w``, ``depth - w / 2`` beyond (C1: the push and its rate
+    start from zero); ``w`` <= 0 gives the hard projection (``max(depth, 0)``)."""
+    if depth <= 0.0:
+        return 0.0
+    if w <= 0.0:
+        return depth
+    if depth < w:
+        return 0.5 * depth * depth / w
+    return depth - 0.5 * w
+
+
+@njit
 def _push_out(e: int, px: float, py: float, pz: float, r_e: float,
               P: NDArray[np.float64], verts: NDArray[np.float64], tris: NDArray[np.int32],
               cap_j0: NDArray[np.int32], cap_j1: NDArray[np.int32],
@@ -113,8 +128,8 @@ def _push_out(e: int, px: float, py: float, pz: float, r_e: float,
               ctype: NDArray[np.int32], cidx: NDArray[np.int32], bounds: NDArray[np.float64],
               spheres: NDArray[np.float64], vnormals: NDArray[np.float64],
               nbr: NDArray[np.int32], sgap: NDArray[np.float64], mgap: NDArray[np.float64],
-              egap: NDArray[np.float64], keep: float, hratio: float, relative: bool
-              ) -> tuple[float, float, float]:
+              egap: NDArray[np.float64], keep: float, hratio: float, relative: bool,
+              soft: float) -> tuple[float, float, float]:
     """Move p out of what the avatar's body (mesh, off-chain capsules, floor) intrudes on
     beyond the performer's own gap to the same part; 3 passes.
 
@@ -126,7 +141,9 @@ def _push_out(e: int, px: float, py: float, pz: float, r_e: float,
     and scaled by ``hratio`` (avatar / performer height):
     where the performer is 1 cm inside its own thigh, the avatar may be 1 cm x hratio inside
     its own, so the performer's own skeleton is reproduced exactly. ``relative`` False
-    (no encoding, method ``mkm``) allows a zero gap everywhere.
+    (no encoding, method ``mkm``) allows a zero gap everywhere. A point ``delta`` deeper
+    than allowed moves out by :func:`_soft_push` (``delta``, ``soft``) along the same
+    direction, so the relaxation sets in smoothly (``soft`` = 0: onto the allowed gap).
     """
     g_keep = min(max(min(egap[e], mgap[e]), 0.0), keep)
     for _ in range(3):
@@ -150,14 +167,14 @@ def _push_out(e: int, px: float, py: float, pz: float, r_e: float,
                 allowed = min(sgap[e, k], g_keep) * hratio if relative else 0.0
                 need = cap_r[i] + r_e + allowed
                 if rn < need - _PUSH_TOL and rn > 1e-12:
-                    s = need / rn
+                    s = (rn + _soft_push(need - rn, soft)) / rn
                     px, py, pz = qx + rx * s, qy + ry * s, qz + rz * s
                     moved = True
             elif typ == COMP_FLOOR:
                 allowed = min(sgap[e, k], 0.0) * hratio if relative else 0.0
                 need = floor_h + r_e + allowed
                 if py < need - _PUSH_TOL:
-                    py = need
+                    py += _soft_push(need - py, soft)
                     moved = True
         need = r_e + (min(mgap[e], g_keep) * hratio if relative else 0.0)
         if tris.shape[0] > 0 and box_distance(bounds, px, py, pz) < max(need, 1e-9):
@@ -170,7 +187,8 @@ def _push_out(e: int, px: float, py: float, pz: float, r_e: float,
                     nx, ny, nz = (qx - px) / -d, (qy - py) / -d, (qz - pz) / -d
                 else:
                     nx, ny, nz = triangle_frame(verts, tris, t)[6:9]
-                px, py, pz = qx + nx * need, qy + ny * need, qz + nz * need
+                dn = d + _soft_push(need - d, soft)
+                px, py, pz = qx + nx * dn, qy + ny * dn, qz + nz * dn
                 moved = True
         if not moved:
             break
@@ -362,7 +380,7 @@ def solve_frame(src_G: NDArray[np.float64], src_P: NDArray[np.float64],
                                        tgt_capj[:, 0], tgt_capj[:, 1], cap_r_t, tgt_floor,
                                        ncomp, ctype, cidx, bounds_t, spheres_t, vnorm_t,
                                        nbr, sgap, mgap, egap, keep, hratio,
-                                       flag != FLAG_MKM)
+                                       flag != FLAG_MKM, params[P_PUSH_SOFT])
                 dx, dy, dz = tx - sx, ty - sy, tz - sz
                 dn = np.sqrt(dx * dx + dy * dy + dz * dz)
                 if dn <= reach:
