@@ -408,7 +408,9 @@ def solve_frame(src_G: NDArray[np.float64], src_P: NDArray[np.float64],
                 need = min(0.0, cs * hratio) - 1e-3 * hratio
             if c0 < need:
                 best = c0
+                best_a = 0.0
                 bm = (mx, my, mz, wx, wy, wz)
+                found = False
                 for s in range(1, steps + 1):
                     found = False
                     for sign in (1.0, -1.0):
@@ -419,6 +421,7 @@ def solve_frame(src_G: NDArray[np.float64], src_P: NDArray[np.float64],
                                        cand[3], cand[4], cand[5])
                         if c > best:
                             best = c
+                            best_a = sign * s * step
                             bm = cand
                         if c >= need + 1e-3:
                             found = True
@@ -441,6 +444,33 @@ def solve_frame(src_G: NDArray[np.float64], src_P: NDArray[np.float64],
                             break
                     if found:
                         break
+                if not found:
+                    # nothing clears: the best swivel near the best angle tried, by ternary
+                    # search over one step either side (else it jumps by whole steps)
+                    lo = max(best_a - step, -steps * step)
+                    hi = min(best_a + step, steps * step)
+                    for _ in range(10):
+                        a1 = lo + (hi - lo) / 3.0
+                        a2 = hi - (hi - lo) / 3.0
+                        m1 = solve_middle(sx, sy, sz, l1, l2, tx, ty, tz, px, py, pz, a1)
+                        m2 = solve_middle(sx, sy, sz, l1, l2, tx, ty, tz, px, py, pz, a2)
+                        c1 = _clearance(tgt_verts, tris, bounds_t, spheres_t, vnorm_t, nbr,
+                                        cap_r_t[arm_cap[e]], m1[0], m1[1], m1[2], m1[3],
+                                        m1[4], m1[5])
+                        c2 = _clearance(tgt_verts, tris, bounds_t, spheres_t, vnorm_t, nbr,
+                                        cap_r_t[arm_cap[e]], m2[0], m2[1], m2[2], m2[3],
+                                        m2[4], m2[5])
+                        if c1 < c2:
+                            lo = a1
+                        else:
+                            hi = a2
+                    am = 0.5 * (lo + hi)
+                    cm = solve_middle(sx, sy, sz, l1, l2, tx, ty, tz, px, py, pz, am)
+                    c = _clearance(tgt_verts, tris, bounds_t, spheres_t, vnorm_t, nbr,
+                                   cap_r_t[arm_cap[e]], cm[0], cm[1], cm[2], cm[3], cm[4],
+                                   cm[5])
+                    if c >= best:
+                        bm = cm
                 mx, my, mz, wx, wy, wz = bm
         apply_limb(parents, rot, trans, G, P, ju, jl, je, mx, my, mz, wx, wy, wz, sub_end)
 
