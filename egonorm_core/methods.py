@@ -77,7 +77,7 @@ class MethodSettings:
     far_start: float = 0.05
     far_end: float = 0.15
     effector_segments: bool = True
-    push_soft: float = 0.003
+    push_soft: float = 0.0
     filter_min_cutoff: float = 0.0
     filter_beta: float = 0.5
     filter_d_cutoff: float = 1.0
