@@ -295,9 +295,9 @@ def solve_frame(src_G: NDArray[np.float64], src_P: NDArray[np.float64],
     capsule axis joints; ``order`` the effector solve order (a fifth entry is the extra
     right-hand sweep, run on every frame: gating it on the hand's importance on the other
     arm switched the solution on and off); ``other_arm`` is unused; ``targets`` (4, 3)
-    receives the decoded (relaxed) target of each effector [m]; ``do_encode`` False reuses the encoding
-    already in the buffers (shared by avatars of one performer). Other arguments as in
-    :func:`egonorm_core.egocentric.encode_into`.
+    receives the decoded (relaxed) target of each effector [m]; ``do_encode`` False
+    reuses the encoding already in the buffers (shared by avatars of one performer). Other
+    arguments as in :func:`egonorm_core.egocentric.encode_into`.
     """
     flag = int(params[P_FLAG])
     relax = params[5] > 0.5
