@@ -43,13 +43,14 @@ P_SURFACE = 10
 P_FAR_START = 12
 P_FAR_END = 13
 P_PUSH_SOFT = 14
+P_SEGMENT_RELAX = 15
 #: appended by the pair tables: avatar / performer height, 1 / performer height [1/m]
-P_HRATIO = 15
-P_INV_HEIGHT = 16
+P_HRATIO = 16
+P_INV_HEIGHT = 17
 #: 4 values each: per effector, the gap of its surface to the floor in the calibration
 #: pose (0 for hands) of the performer and of the avatar [m]
-P_FLOOR_GAP_S = 17
-P_FLOOR_GAP_T = 21
+P_FLOOR_GAP_S = 18
+P_FLOOR_GAP_T = 22
 
 _TINY = 1e-12
 CONTACT_EPS = 1e-9
@@ -173,9 +174,10 @@ def encode_into(G: NDArray[np.float64], P: NDArray[np.float64], fcorr: NDArray[n
         ref, rloc, vloc: (4, K, 3) outputs (vloc: unit direction of v in the component
             frame); vlen (4, K) normalized length; coef (4, K, L-1); tau, lam (4, K);
             egap (4,) the effector surface's smallest gap to any component [m];
-            sgap (4, K) the signed gap of the effector *joint's* sphere to each component
-            [m] (negative inside a capsule or below the floor; unsigned for a triangle),
-            the relaxation's reference.
+            sgap (4, K) the signed gap of the effector joint's sphere to each component
+            [m] (with the segment_relax setting, for a capsule: of the sphere at the
+            segment point related to it, at ``hseg``'s s; negative inside a capsule or
+            below the floor; unsigned for a triangle), the relaxation's reference.
         effseg: (4, 4) each effector's segment (hand bone, heel-to-toe): unit direction in
             the effector joint's frame and length [m] (length 0: a point effector).
         hseg: (4, K, 2) output: per component the segment parameter s in [0, 1] of the
@@ -184,6 +186,7 @@ def encode_into(G: NDArray[np.float64], P: NDArray[np.float64], fcorr: NDArray[n
             segment's own term of Eq. 2 (its length s * L joins the kinematic path).
     """
     surf = 1.0 if params[P_SURFACE] > 0.5 else 0.0
+    seg_relax = params[P_SEGMENT_RELAX] > 0.5
     power = params[P_POWER]
     eps = params[P_EPS]
     ofloor = params[P_OFLOOR]
@@ -228,7 +231,9 @@ def encode_into(G: NDArray[np.float64], P: NDArray[np.float64], fcorr: NDArray[n
             elif typ == COMP_CAP:
                 j0, j1 = cap_j0[idx], cap_j1[idx]
                 t, qx, qy, qz = capsule_point(P, j0, j1, wx0, wy0, wz0)
-                # the joint's own sphere gap: the relaxation's reference
+                # the relaxation's reference: the gap of the joint's sphere, or with the
+                # segment_relax setting of the sphere at the effector point related to
+                # this capsule (below)
                 sgap[e, k] = math.sqrt((wx0 - qx) ** 2 + (wy0 - qy) ** 2 + (wz0 - qz) ** 2) \
                     - cap_r[idx] - eff_r[e]
                 if seg_l > 0.0:
@@ -236,6 +241,9 @@ def encode_into(G: NDArray[np.float64], P: NDArray[np.float64], fcorr: NDArray[n
                 px, py, pz = wx0 + s_k * seg_l * dx, wy0 + s_k * seg_l * dy, wz0 + s_k * seg_l * dz
                 if s_k > 0.0:
                     t, qx, qy, qz = capsule_point(P, j0, j1, px, py, pz)
+                if seg_relax:
+                    sgap[e, k] = math.sqrt((px - qx) ** 2 + (py - qy) ** 2
+                                           + (pz - qz) ** 2) - cap_r[idx] - eff_r[e]
                 fw, fx, fy, fz = _frame_quat(G, fcorr, j0)
                 rx, ry, rz = px - qx, py - qy, pz - qz
                 rn = math.sqrt(rx * rx + ry * ry + rz * rz)

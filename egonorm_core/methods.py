@@ -58,6 +58,10 @@ class MethodSettings:
             ``delta < w`` and by ``delta - w / 2`` beyond, so the push (and the target's
             velocity) starts smoothly instead of with a kink; at most ``w / 2`` of the
             intrusion is left. 0: the hard projection onto the allowed gap.
+        segment_relax: the penetration relaxation keeps out of each capsule the hand/foot
+            point the encoder related to it (the point along the segment), at the
+            performer's gap of that point, instead of the wrist/ankle joint's sphere at the
+            joint's gap (with ``effector_segments``; the decode preserves that point).
         filter_min_cutoff: One Euro filter on the decoded hand/foot targets: cutoff at
             rest [Hz]; 0 (default) switches it off. Stateful: trades jitter for lag.
         filter_beta: its speed coefficient [s/m]; filter_d_cutoff: its derivative cutoff [Hz].
@@ -78,6 +82,7 @@ class MethodSettings:
     far_end: float = 0.15
     effector_segments: bool = True
     push_soft: float = 0.0
+    segment_relax: bool = False
     filter_min_cutoff: float = 0.0
     filter_beta: float = 0.5
     filter_d_cutoff: float = 1.0
@@ -99,7 +104,7 @@ class MethodSettings:
                          float(self.penetration_relax), float(self.swivel_relax),
                          float(self.sweep), float(self.swivel_steps), self.swivel_step_rad,
                          float(self.surface_gap), self.clearance_keep, self.far_start,
-                         self.far_end, self.push_soft])
+                         self.far_end, self.push_soft, float(self.segment_relax)])
 
     def as_dict(self) -> dict[str, Any]:
         """Plain dict (for reports)."""

@@ -36,6 +36,7 @@ from .egocentric import (
     P_HRATIO,
     P_INV_HEIGHT,
     P_PUSH_SOFT,
+    P_SEGMENT_RELAX,
     decode_effector,
     encode_into,
     segments_into,
@@ -54,6 +55,7 @@ from .geometry import (
 )
 from .ik import apply_limb, limb_plane, solve_middle, subtree_ends
 from .methods import FLAG_MKM, FLAG_RD, MethodSettings
+from .quat import qrot_s
 
 EFFECTORS = ("leftHand", "rightHand", "leftFoot", "rightFoot")
 LIMBS = (("leftUpperArm", "leftLowerArm", "leftHand"),
@@ -121,15 +123,17 @@ def _soft_push(depth: float, w: float) -> float:
 
 
 @njit
-def _push_out(e: int, px: float, py: float, pz: float, r_e: float,
-              P: NDArray[np.float64], verts: NDArray[np.float64], tris: NDArray[np.int32],
+def _push_out(e: int, px: float, py: float, pz: float, r_e: float, je: int,
+              G: NDArray[np.float64], effseg: NDArray[np.float64],
+              hseg: NDArray[np.float64], P: NDArray[np.float64],
+              verts: NDArray[np.float64], tris: NDArray[np.int32],
               cap_j0: NDArray[np.int32], cap_j1: NDArray[np.int32],
               cap_r: NDArray[np.float64], floor_h: float, ncomp: NDArray[np.int32],
               ctype: NDArray[np.int32], cidx: NDArray[np.int32], bounds: NDArray[np.float64],
               spheres: NDArray[np.float64], vnormals: NDArray[np.float64],
               nbr: NDArray[np.int32], sgap: NDArray[np.float64], mgap: NDArray[np.float64],
               egap: NDArray[np.float64], keep: float, hratio: float, relative: bool,
-              soft: float) -> tuple[float, float, float]:
+              soft: float, seg_relax: bool) -> tuple[float, float, float]:
     """Move p out of what the avatar's body (mesh, off-chain capsules, floor) intrudes on
     beyond the performer's own gap to the same part; 3 passes.
 
@@ -140,12 +144,19 @@ def _push_out(e: int, px: float, py: float, pz: float, r_e: float,
     performer's clearance, and never further than ``keep`` [m]), capped at 0 for the floor,
     and scaled by ``hratio`` (avatar / performer height):
     where the performer is 1 cm inside its own thigh, the avatar may be 1 cm x hratio inside
-    its own, so the performer's own skeleton is reproduced exactly. ``relative`` False
+    its own, so the performer's own skeleton is reproduced exactly. With ``seg_relax``
+    (the encoding's ``sgap`` then refers to the same point) the point kept out of a
+    capsule is the one the encoder related to it: the joint ``je`` moved along the
+    avatar's effector segment (``effseg`` (4, 4), direction in the joint frame of ``G``
+    and length) by the encoder's parameter s (``hseg`` (4, K, 2)); the joint moves with
+    it. Else it is the joint. ``relative`` False
     (no encoding, method ``mkm``) allows a zero gap everywhere. A point ``delta`` deeper
     than allowed moves out by :func:`_soft_push` (``delta``, ``soft``) along the same
     direction, so the relaxation sets in smoothly (``soft`` = 0: onto the allowed gap).
     """
     g_keep = min(max(min(egap[e], mgap[e]), 0.0), keep)
+    sx_, sy_, sz_ = qrot_s(G[je, 0], G[je, 1], G[je, 2], G[je, 3],
+                           effseg[e, 0], effseg[e, 1], effseg[e, 2])
     for _ in range(3):
         moved = False
         for k in range(ncomp[e]):
@@ -157,18 +168,23 @@ def _push_out(e: int, px: float, py: float, pz: float, r_e: float,
                 dy = P[a1, 1] - P[a0, 1]
                 dz = P[a1, 2] - P[a0, 2]
                 dd = dx * dx + dy * dy + dz * dz
+                # the effector point that relates to this capsule: the joint moved along
+                # the avatar's hand/foot segment by the encoder's s (zero: the joint)
+                sl = hseg[e, k, 0] * effseg[e, 3] if seg_relax else 0.0
+                ox, oy, oz = sl * sx_, sl * sy_, sl * sz_
                 t = 0.0
                 if dd > 1e-12:
-                    t = ((px - P[a0, 0]) * dx + (py - P[a0, 1]) * dy + (pz - P[a0, 2]) * dz) / dd
+                    t = ((px + ox - P[a0, 0]) * dx + (py + oy - P[a0, 1]) * dy
+                         + (pz + oz - P[a0, 2]) * dz) / dd
                     t = min(max(t, 0.0), 1.0)
                 qx, qy, qz = P[a0, 0] + t * dx, P[a0, 1] + t * dy, P[a0, 2] + t * dz
-                rx, ry, rz = px - qx, py - qy, pz - qz
+                rx, ry, rz = px + ox - qx, py + oy - qy, pz + oz - qz
                 rn = np.sqrt(rx * rx + ry * ry + rz * rz)
                 allowed = min(sgap[e, k], g_keep) * hratio if relative else 0.0
                 need = cap_r[i] + r_e + allowed
                 if rn < need - _PUSH_TOL and rn > 1e-12:
                     s = (rn + _soft_push(need - rn, soft)) / rn
-                    px, py, pz = qx + rx * s, qy + ry * s, qz + rz * s
+                    px, py, pz = qx + rx * s - ox, qy + ry * s - oy, qz + rz * s - oz
                     moved = True
             elif typ == COMP_FLOOR:
                 allowed = min(sgap[e, k], 0.0) * hratio if relative else 0.0
@@ -302,6 +318,8 @@ def solve_frame(src_G: NDArray[np.float64], src_P: NDArray[np.float64],
     flag = int(params[P_FLAG])
     relax = params[5] > 0.5
     swivel_relax = params[6] > 0.5
+    # the capsule relaxation keeps out the encoder's segment point (needs an encoding)
+    seg_relax = flag != FLAG_MKM and params[P_SEGMENT_RELAX] > 0.5
     steps = int(params[8])
     step = params[9]
     surf = 1.0 if params[10] > 0.5 else 0.0
@@ -376,11 +394,12 @@ def solve_frame(src_G: NDArray[np.float64], src_P: NDArray[np.float64],
             # keep (part of) the performer's own clearance, so that a target decoded just
             # inside a curved torso is not snapped onto the surface (a false contact)
             for _ in range(3):
-                tx, ty, tz = _push_out(e, tx, ty, tz, eff_r_t[e], P, tgt_verts, tris,
+                tx, ty, tz = _push_out(e, tx, ty, tz, eff_r_t[e], je, G, effseg_t, hseg, P,
+                                       tgt_verts, tris,
                                        tgt_capj[:, 0], tgt_capj[:, 1], cap_r_t, tgt_floor,
                                        ncomp, ctype, cidx, bounds_t, spheres_t, vnorm_t,
                                        nbr, sgap, mgap, egap, keep, hratio,
-                                       flag != FLAG_MKM, params[P_PUSH_SOFT])
+                                       flag != FLAG_MKM, params[P_PUSH_SOFT], seg_relax)
                 dx, dy, dz = tx - sx, ty - sy, tz - sz
                 dn = np.sqrt(dx * dx + dy * dy + dz * dz)
                 if dn <= reach:

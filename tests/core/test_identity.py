@@ -18,6 +18,7 @@ from egonorm_server.characters import _calibration, performer_from_clip
 from egonorm_core.bvh import clip_to_motion, read_bvh
 from egonorm_core.character import character_from_motion
 from egonorm_core.fk import forward
+from egonorm_core.methods import MethodSettings
 from egonorm_core.retarget import Retargeter
 from egonorm_core.skeleton import Motion
 
@@ -30,12 +31,13 @@ CORPUS = sorted(SHARED.glob("*.bvh")) if SHARED.is_dir() else []
 TOL = 1e-3  # metres, per unit of scale
 
 
-def _check(path: Path, method: str = "egonorm", scales: tuple[float, ...] = (0.6, 1.7)) -> None:
+def _check(path: Path, method: str = "egonorm", scales: tuple[float, ...] = (0.6, 1.7),
+           settings: MethodSettings | None = None) -> None:
     clip = read_bvh(path)
     motion, _, _ = clip_to_motion(clip)
     perf = performer_from_clip(clip, "auto", None, name=path.stem)
     want = forward(motion)[1]
-    got = forward(Retargeter(perf, perf, method).run(motion))[1]
+    got = forward(Retargeter(perf, perf, method, settings).run(motion))[1]
     err = np.linalg.norm(got - want, axis=2)
     f, j = np.unravel_index(int(err.argmax()), err.shape)
     assert err.max() <= TOL, (f"{path.name} onto itself ({method}): joint "
@@ -45,7 +47,7 @@ def _check(path: Path, method: str = "egonorm", scales: tuple[float, ...] = (0.6
         scaled = Motion(motion.skeleton.scaled(k), motion.rotations, motion.translations * k,
                         motion.frame_time)
         big = character_from_motion("scaled", scaled, perf.unit_scale * k, frame)
-        out = forward(Retargeter(perf, big, method).run(motion))[1]
+        out = forward(Retargeter(perf, big, method, settings).run(motion))[1]
         err = np.linalg.norm(out - k * want, axis=2)
         f, j = np.unravel_index(int(err.argmax()), err.shape)
         assert err.max() <= TOL * k, (
@@ -61,6 +63,12 @@ def test_bundled_clip_onto_its_own_skeleton(path: Path) -> None:
 def test_rd_is_exact_on_its_own_skeleton_too() -> None:
     # rd keeps unnormalized vectors, so only the performer's own size is exact
     _check(BUNDLED[0], "rd", scales=())
+
+
+@pytest.mark.parametrize("path", BUNDLED, ids=[p.name for p in BUNDLED])
+def test_segment_relax_is_exact_too(path: Path) -> None:
+    # the capsule relaxation's reference point moves along the hand; still nothing to undo
+    _check(path, settings=MethodSettings(segment_relax=True, push_soft=0.003))
 
 
 @pytest.mark.skipif(not CORPUS, reason="shared mocap corpus (../shared/mocap) absent")

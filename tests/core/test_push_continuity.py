@@ -17,18 +17,20 @@ def _push_through_capsule(xs: np.ndarray, soft: float) -> np.ndarray:
     """Distance from the axis of a capsule (along Y, radius CAP_R) of a hand point moving
     along X at distances ``xs`` [m], after the relaxation (allowed gap 0)."""
     P = np.array([[0.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    G = np.tile([1.0, 0.0, 0.0, 0.0], (2, 1))
     ncomp = np.array([1, 0, 0, 0], dtype=np.int32)
     ctype = np.full((4, 1), COMP_CAP, dtype=np.int32)
     cidx = np.zeros((4, 1), dtype=np.int32)
     j0, j1 = np.array([0], dtype=np.int32), np.array([1], dtype=np.int32)
     out = []
     for x in xs:
-        px, _, _ = _push_out(0, float(x), 0.5, 0.0, HAND_R, P, np.zeros((0, 3)),
+        px, _, _ = _push_out(0, float(x), 0.5, 0.0, HAND_R, 1, G, np.zeros((4, 4)),
+                             np.zeros((4, 1, 2)), P, np.zeros((0, 3)),
                              np.zeros((0, 3), dtype=np.int32), j0, j1, np.array([CAP_R]),
                              -10.0, ncomp, ctype, cidx, np.zeros(6), np.zeros((0, 4)),
                              np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int32),
                              np.zeros((4, 1)), np.full(4, 1e300), np.zeros(4), 0.05, 1.0,
-                             True, soft)
+                             True, soft, False)
         out.append(px)
     return np.asarray(out)
 
