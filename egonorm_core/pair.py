@@ -29,6 +29,8 @@ from .egocentric import (
     P_FLOOR_GAP_T,
     P_HRATIO,
     P_INV_HEIGHT,
+    P_PUSH_SOFT,
+    P_SEGMENT_RELAX,
     decode_effector,
     encode_into,
     segments_into,
@@ -46,21 +48,38 @@ from .geometry import (
 )
 from .ik import apply_limb, limb_plane, solve_middle
 from .methods import FLAG_MKM, FLAG_RD
+from .quat import qrot_s
 
 #: a target closer than this to its allowed gap is left where it is [m]
 _PUSH_TOL = 1e-9
 
 
 @njit
-def _push_out(e: int, px: float, py: float, pz: float, r_e: float,
-              P: NDArray[np.float64], verts: NDArray[np.float64], tris: NDArray[np.int32],
+def _soft_push(depth: float, w: float) -> float:
+    """How far [m] to move a point ``depth`` [m] deeper than allowed: 0 at or below 0,
+    ``depth^2 / (2 w)`` up to ``w``, ``depth - w / 2`` beyond (C1: the push and its rate
+    start from zero); ``w`` <= 0 gives the hard projection (``max(depth, 0)``)."""
+    if depth <= 0.0:
+        return 0.0
+    if w <= 0.0:
+        return depth
+    if depth < w:
+        return 0.5 * depth * depth / w
+    return depth - 0.5 * w
+
+
+@njit
+def _push_out(e: int, px: float, py: float, pz: float, r_e: float, je: int,
+              G: NDArray[np.float64], effseg: NDArray[np.float64],
+              hseg: NDArray[np.float64], P: NDArray[np.float64],
+              verts: NDArray[np.float64], tris: NDArray[np.int32],
               cap_j0: NDArray[np.int32], cap_j1: NDArray[np.int32],
               cap_r: NDArray[np.float64], floor_h: float, ncomp: NDArray[np.int32],
               ctype: NDArray[np.int32], cidx: NDArray[np.int32], bounds: NDArray[np.float64],
               spheres: NDArray[np.float64], vnormals: NDArray[np.float64],
               nbr: NDArray[np.int32], sgap: NDArray[np.float64], mgap: NDArray[np.float64],
-              egap: NDArray[np.float64], keep: float, hratio: float, relative: bool
-              ) -> tuple[float, float, float]:
+              egap: NDArray[np.float64], keep: float, hratio: float, relative: bool,
+              soft: float, seg_relax: bool) -> tuple[float, float, float]:
     """Move p out of what the avatar's body (mesh, off-chain capsules, floor) intrudes on
     beyond the performer's own gap to the same part; 3 passes.
 
@@ -71,10 +90,19 @@ def _push_out(e: int, px: float, py: float, pz: float, r_e: float,
     performer's clearance, and never further than ``keep`` [m]), capped at 0 for the floor,
     and scaled by ``hratio`` (avatar / performer height):
     where the performer is 1 cm inside its own thigh, the avatar may be 1 cm x hratio inside
-    its own, so the performer's own skeleton is reproduced exactly. ``relative`` False
-    (no encoding, method ``mkm``) allows a zero gap everywhere.
+    its own, so the performer's own skeleton is reproduced exactly. With ``seg_relax``
+    (the encoding's ``sgap`` then refers to the same point) the point kept out of a
+    capsule is the one the encoder related to it: the joint ``je`` moved along the
+    avatar's effector segment (``effseg`` (4, 4), direction in the joint frame of ``G``
+    and length) by the encoder's parameter s (``hseg`` (4, K, 2)); the joint moves with
+    it. Else it is the joint. ``relative`` False
+    (no encoding, method ``mkm``) allows a zero gap everywhere. A point ``delta`` deeper
+    than allowed moves out by :func:`_soft_push` (``delta``, ``soft``) along the same
+    direction, so the relaxation sets in smoothly (``soft`` = 0: onto the allowed gap).
     """
     g_keep = min(max(min(egap[e], mgap[e]), 0.0), keep)
+    sx_, sy_, sz_ = qrot_s(G[je, 0], G[je, 1], G[je, 2], G[je, 3],
+                           effseg[e, 0], effseg[e, 1], effseg[e, 2])
     for _ in range(3):
         moved = False
         for k in range(ncomp[e]):
@@ -86,24 +114,29 @@ def _push_out(e: int, px: float, py: float, pz: float, r_e: float,
                 dy = P[a1, 1] - P[a0, 1]
                 dz = P[a1, 2] - P[a0, 2]
                 dd = dx * dx + dy * dy + dz * dz
+                # the effector point that relates to this capsule: the joint moved along
+                # the avatar's hand/foot segment by the encoder's s (zero: the joint)
+                sl = hseg[e, k, 0] * effseg[e, 3] if seg_relax else 0.0
+                ox, oy, oz = sl * sx_, sl * sy_, sl * sz_
                 t = 0.0
                 if dd > 1e-12:
-                    t = ((px - P[a0, 0]) * dx + (py - P[a0, 1]) * dy + (pz - P[a0, 2]) * dz) / dd
+                    t = ((px + ox - P[a0, 0]) * dx + (py + oy - P[a0, 1]) * dy
+                         + (pz + oz - P[a0, 2]) * dz) / dd
                     t = min(max(t, 0.0), 1.0)
                 qx, qy, qz = P[a0, 0] + t * dx, P[a0, 1] + t * dy, P[a0, 2] + t * dz
-                rx, ry, rz = px - qx, py - qy, pz - qz
+                rx, ry, rz = px + ox - qx, py + oy - qy, pz + oz - qz
                 rn = np.sqrt(rx * rx + ry * ry + rz * rz)
                 allowed = min(sgap[e, k], g_keep) * hratio if relative else 0.0
                 need = cap_r[i] + r_e + allowed
                 if rn < need - _PUSH_TOL and rn > 1e-12:
-                    s = need / rn
-                    px, py, pz = qx + rx * s, qy + ry * s, qz + rz * s
+                    s = (rn + _soft_push(need - rn, soft)) / rn
+                    px, py, pz = qx + rx * s - ox, qy + ry * s - oy, qz + rz * s - oz
                     moved = True
             elif typ == COMP_FLOOR:
                 allowed = min(sgap[e, k], 0.0) * hratio if relative else 0.0
                 need = floor_h + r_e + allowed
                 if py < need - _PUSH_TOL:
-                    py = need
+                    py += _soft_push(need - py, soft)
                     moved = True
         need = r_e + (min(mgap[e], g_keep) * hratio if relative else 0.0)
         if tris.shape[0] > 0 and box_distance(bounds, px, py, pz) < max(need, 1e-9):
@@ -116,7 +149,8 @@ def _push_out(e: int, px: float, py: float, pz: float, r_e: float,
                     nx, ny, nz = (qx - px) / -d, (qy - py) / -d, (qz - pz) / -d
                 else:
                     nx, ny, nz = triangle_frame(verts, tris, t)[6:9]
-                px, py, pz = qx + nx * need, qy + ny * need, qz + nz * need
+                dn = d + _soft_push(need - d, soft)
+                px, py, pz = qx + nx * dn, qy + ny * dn, qz + nz * dn
                 moved = True
         if not moved:
             break
@@ -188,11 +222,12 @@ def solve_frame(perf: Any, enc: Any, av: Any, pr: Any, do_encode: bool) -> None:
     (:mod:`egonorm_core.records`): the performer's posed ``G``/``P`` must be current and the
     avatar's ``rot``/``trans``/``G``/``P`` hold its copy pose. ``limbs`` are (4, 3) joint
     indices (root, middle, end) per effector; ``capj`` (K, 2) capsule axis joints; ``order``
-    the effector solve order (the fifth entry, the extra right-hand sweep, runs only when
-    that hand's importance on the left arm's capsules ``other_arm`` reaches 1 %); the
-    avatar's ``targets`` (4, 3) receive the decoded (relaxed) target of each effector [m];
-    ``do_encode`` False reuses the encoding already in ``enc`` (shared by avatars of one
-    performer). The arrays are described in :func:`egonorm_core.egocentric.encode_into`.
+    the effector solve order (a fifth entry is the extra right-hand sweep, run on every
+    frame: gating it on the hand's importance on the other arm switched the solution on and
+    off); the avatar's ``targets`` (4, 3) receive the decoded
+    (relaxed) target of each effector [m]; ``do_encode`` False reuses the encoding already in
+    ``enc`` (shared by avatars of one performer). The arrays are described in
+    :func:`egonorm_core.egocentric.encode_into`.
     """
     src_G, src_P, src_vj, src_vl = perf.G, perf.P, perf.vj, perf.vl
     src_capj, src_floor, src_ident, cap_r_s = perf.capj, perf.floor, perf.ident, perf.cap_r
@@ -209,11 +244,13 @@ def solve_frame(perf: Any, enc: Any, av: Any, pr: Any, do_encode: bool) -> None:
     copyp, targets, fstate, fbuf = av.copyp, av.targets, av.fstate, av.fbuf
     ncomp, ctype, cidx, plen, pseg = pr.ncomp, pr.ctype, pr.cidx, pr.plen, pr.pseg
     seg_s, seg_t, seg_vec, seg_inv = pr.seg_s, pr.seg_t, pr.seg_vec, pr.seg_inv
-    tris, nbr, order, other_arm, arm_cap = pr.tris, pr.nbr, pr.order, pr.other_arm, pr.arm_cap
+    tris, nbr, order, arm_cap = pr.tris, pr.nbr, pr.order, pr.arm_cap
     limb_ratio, params, fparams = pr.limb_ratio, pr.params, pr.fparams
     flag = int(params[P_FLAG])
     relax = params[5] > 0.5
     swivel_relax = params[6] > 0.5
+    # the capsule relaxation keeps out the encoder's segment point (needs an encoding)
+    seg_relax = flag != FLAG_MKM and params[P_SEGMENT_RELAX] > 0.5
     steps = int(params[8])
     step = params[9]
     surf = 1.0 if params[10] > 0.5 else 0.0
@@ -246,14 +283,6 @@ def solve_frame(perf: Any, enc: Any, av: Any, pr: Any, do_encode: bool) -> None:
         copyp[e, 2] = P[limbs_t[e, 2], 2]
     for oi in range(order.shape[0]):
         e = order[oi]
-        if oi == 4 and flag != FLAG_MKM:
-            # the extra sweep only matters when the right hand relates to the left arm
-            w_arm = 0.0
-            for k in range(ncomp[1]):
-                if ctype[1, k] == COMP_CAP and other_arm[cidx[1, k]] == 1:
-                    w_arm += lam[1, k]
-            if w_arm < 0.01:
-                continue
         ju, jl, je = limbs_t[e, 0], limbs_t[e, 1], limbs_t[e, 2]
         if flag == FLAG_MKM:
             su, se = limbs_s[e, 0], limbs_s[e, 2]
@@ -296,11 +325,12 @@ def solve_frame(perf: Any, enc: Any, av: Any, pr: Any, do_encode: bool) -> None:
             # keep (part of) the performer's own clearance, so that a target decoded just
             # inside a curved torso is not snapped onto the surface (a false contact)
             for _ in range(3):
-                tx, ty, tz = _push_out(e, tx, ty, tz, eff_r_t[e], P, tgt_verts, tris,
+                tx, ty, tz = _push_out(e, tx, ty, tz, eff_r_t[e], je, G, effseg_t, hseg, P,
+                                       tgt_verts, tris,
                                        tgt_capj[:, 0], tgt_capj[:, 1], cap_r_t, tgt_floor,
                                        ncomp, ctype, cidx, bounds_t, spheres_t, vnorm_t,
                                        nbr, sgap, mgap, egap, keep, hratio,
-                                       flag != FLAG_MKM)
+                                       flag != FLAG_MKM, params[P_PUSH_SOFT], seg_relax)
                 dx, dy, dz = tx - sx, ty - sy, tz - sz
                 dn = np.sqrt(dx * dx + dy * dy + dz * dz)
                 if dn <= reach:
@@ -328,7 +358,9 @@ def solve_frame(perf: Any, enc: Any, av: Any, pr: Any, do_encode: bool) -> None:
                 need = min(0.0, cs * hratio) - 1e-3 * hratio
             if c0 < need:
                 best = c0
+                best_a = 0.0
                 bm = (mx, my, mz, wx, wy, wz)
+                found = False
                 for s in range(1, steps + 1):
                     found = False
                     for sign in (1.0, -1.0):
@@ -339,6 +371,7 @@ def solve_frame(perf: Any, enc: Any, av: Any, pr: Any, do_encode: bool) -> None:
                                        cand[3], cand[4], cand[5])
                         if c > best:
                             best = c
+                            best_a = sign * s * step
                             bm = cand
                         if c >= need + 1e-3:
                             found = True
@@ -361,6 +394,33 @@ def solve_frame(perf: Any, enc: Any, av: Any, pr: Any, do_encode: bool) -> None:
                             break
                     if found:
                         break
+                if not found:
+                    # nothing clears: the best swivel near the best angle tried, by ternary
+                    # search over one step either side (else it jumps by whole steps)
+                    lo = max(best_a - step, -steps * step)
+                    hi = min(best_a + step, steps * step)
+                    for _ in range(10):
+                        a1 = lo + (hi - lo) / 3.0
+                        a2 = hi - (hi - lo) / 3.0
+                        m1 = solve_middle(sx, sy, sz, l1, l2, tx, ty, tz, px, py, pz, a1)
+                        m2 = solve_middle(sx, sy, sz, l1, l2, tx, ty, tz, px, py, pz, a2)
+                        c1 = _clearance(tgt_verts, tris, bounds_t, spheres_t, vnorm_t, nbr,
+                                        cap_r_t[arm_cap[e]], m1[0], m1[1], m1[2], m1[3],
+                                        m1[4], m1[5])
+                        c2 = _clearance(tgt_verts, tris, bounds_t, spheres_t, vnorm_t, nbr,
+                                        cap_r_t[arm_cap[e]], m2[0], m2[1], m2[2], m2[3],
+                                        m2[4], m2[5])
+                        if c1 < c2:
+                            lo = a1
+                        else:
+                            hi = a2
+                    am = 0.5 * (lo + hi)
+                    cm = solve_middle(sx, sy, sz, l1, l2, tx, ty, tz, px, py, pz, am)
+                    c = _clearance(tgt_verts, tris, bounds_t, spheres_t, vnorm_t, nbr,
+                                   cap_r_t[arm_cap[e]], cm[0], cm[1], cm[2], cm[3], cm[4],
+                                   cm[5])
+                    if c >= best:
+                        bm = cm
                 mx, my, mz, wx, wy, wz = bm
         apply_limb(parents, rot, trans, G, P, ju, jl, je, mx, my, mz, wx, wy, wz, sub_end)
 

@@ -110,7 +110,7 @@ class PairTables:
                                  "sgap", "mgap", "hseg")}})
         self.records["pair"] = make_record("pair", {k: a[k] for k in (
             "ncomp", "ctype", "cidx", "plen", "pseg", "seg_s", "seg_t", "seg_vec", "seg_inv",
-            "tris", "nbr", "order", "other_arm", "arm_cap", "limb_ratio", "params",
+            "tris", "nbr", "order", "arm_cap", "limb_ratio", "params",
             "fparams")})
 
     def bind(self, src_hips: int, tgt_hips: int, **arrays: NDArray) -> None:  # type: ignore[type-arg]
@@ -303,10 +303,6 @@ def build_pair_tables(source: Character, target: Character, settings: MethodSett
         # One Euro on the targets: min_cutoff [Hz] (0 = off), dt [s], beta, d_cutoff [Hz]
         "fparams": np.array([settings.filter_min_cutoff, 1.0 / 60.0, settings.filter_beta,
                              settings.filter_d_cutoff]),
-        # capsules of the left arm (the right hand's "other arm", for the sweep)
-        "other_arm": np.array([int(r) in (region_index["leftUpperArm"],
-                                          region_index["leftLowerArm"])
-                               for r in bs.cap_region], dtype=np.int32),
         "params": np.concatenate([settings.as_array(method),
                                   [bt.height / bs.height, 1.0 / bs.height],
                                   _standing_gaps(source, limbs_s),

@@ -79,7 +79,7 @@ AVATAR_FIELDS: tuple[tuple[str, Any], ...] = (
 PAIR_FIELDS: tuple[tuple[str, Any], ...] = (
     ("ncomp", _I1), ("ctype", _I2), ("cidx", _I2), ("plen", _I2), ("pseg", _I3),
     ("seg_s", _I2), ("seg_t", _I2), ("seg_vec", _F2), ("seg_inv", _F1), ("tris", _I2),
-    ("nbr", _I2), ("order", _I1), ("other_arm", _I1), ("arm_cap", _I1),
+    ("nbr", _I2), ("order", _I1), ("arm_cap", _I1),
     ("limb_ratio", _F1), ("params", _F1), ("fparams", _F1))
 
 #: ``structref.new`` (an intrinsic: typed for mypy as needing its typing context)
@@ -182,8 +182,8 @@ def _new_avatar(parents: Any, rot: Any, trans: Any, G: Any, P: Any, mode: Any, s
 
 @njit
 def _new_pair(ncomp: Any, ctype: Any, cidx: Any, plen: Any, pseg: Any, seg_s: Any, seg_t: Any,
-              seg_vec: Any, seg_inv: Any, tris: Any, nbr: Any, order: Any, other_arm: Any,
-              arm_cap: Any, limb_ratio: Any, params: Any, fparams: Any) -> Any:
+              seg_vec: Any, seg_inv: Any, tris: Any, nbr: Any, order: Any, arm_cap: Any,
+              limb_ratio: Any, params: Any, fparams: Any) -> Any:
     r: Any = _new(PAIR)
     r.ncomp = ncomp
     r.ctype = ctype
@@ -197,7 +197,6 @@ def _new_pair(ncomp: Any, ctype: Any, cidx: Any, plen: Any, pseg: Any, seg_s: An
     r.tris = tris
     r.nbr = nbr
     r.order = order
-    r.other_arm = other_arm
     r.arm_cap = arm_cap
     r.limb_ratio = limb_ratio
     r.params = params
