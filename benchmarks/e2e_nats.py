@@ -14,7 +14,7 @@ import time
 import urllib.request
 from pathlib import Path
 
-from benchmarks.e2e_procs import _child_env, _Lines
+from benchmarks.e2e_procs import _child_env, _Lines, stop_process
 
 
 def nats_server_binary() -> str | None:
@@ -145,11 +145,5 @@ class RelayProcess:
 
     def stop(self) -> None:
         """SIGTERM, then SIGKILL after 15 s."""
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(15)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
+        stop_process(self.proc)
         self._stderr.close()
