@@ -70,6 +70,22 @@ def connect_options(name: str, reconnect_wait_s: float) -> dict[str, Any]:
             "ping_interval": 5, "max_outstanding_pings": 2, "pending_size": 2 * 2**20}
 
 
+async def connect_retrying(url: str, name: str, reconnect_wait_s: float,
+                           **callbacks: Any) -> Any:
+    """A nats-py connection to ``url`` (comma-separated servers) with
+    :func:`connect_options`, retried every ``reconnect_wait_s`` until it succeeds (each
+    failure logged); ``callbacks`` are nats-py's ``error_cb``, ``disconnected_cb``, ...."""
+    import nats
+
+    while True:
+        try:
+            return await nats.connect(url.split(","), **callbacks,
+                                      **connect_options(name, reconnect_wait_s))
+        except Exception as e:  # nats-py raises several types; retry them all
+            log.warning("NATS %s: cannot connect (%s); retrying", url, e)
+            await asyncio.sleep(reconnect_wait_s)
+
+
 class NatsPublisher:
     """Publishes the hub's frame bundles and the ``hello`` to NATS (see the module rules).
 
@@ -130,7 +146,6 @@ class NatsPublisher:
         self._tasks.append(asyncio.create_task(self._write(), name="nats-publish"))
 
     async def _connect(self) -> None:
-        import nats
 
         async def on_error(e: Exception) -> None:
             log.warning("NATS %s: %s", self.url, e)
@@ -142,17 +157,9 @@ class NatsPublisher:
         async def on_reconnect() -> None:
             log.info("NATS %s: reconnected", self.url)
 
-        while True:
-            try:
-                nc = await nats.connect(self.url.split(","), error_cb=on_error,
-                                        disconnected_cb=on_disconnect,
-                                        reconnected_cb=on_reconnect,
-                                        **connect_options("egonorm-server",
-                                                          self.reconnect_wait_s))
-                break
-            except Exception as e:  # nats-py raises several types; retry them all
-                log.warning("NATS %s: cannot connect (%s); retrying", self.url, e)
-                await asyncio.sleep(self.reconnect_wait_s)
+        nc = await connect_retrying(self.url, "egonorm-server", self.reconnect_wait_s,
+                                    error_cb=on_error, disconnected_cb=on_disconnect,
+                                    reconnected_cb=on_reconnect)
 
         async def reply(msg: Any) -> None:
             if msg.reply:

@@ -39,7 +39,7 @@ from websockets.http11 import Request, Response
 from .broadcast import ClientSession, Hub, start_server
 from .httpd import HttpRoutes, response
 from .metrics import Metrics
-from .nats_link import connect_options, frames_wildcard, hello_request_subject, hello_subject
+from .nats_link import connect_retrying, frames_wildcard, hello_request_subject, hello_subject
 from .protocol import encode_status, hello_stream_names
 from .tasks import cancel_and_wait
 
@@ -145,7 +145,6 @@ class Relay:
 
     # ------------------------------------------------------------------ NATS
     async def _connect(self) -> None:
-        import nats
 
         async def on_error(e: Exception) -> None:
             if type(e).__name__ == "SlowConsumerError":
@@ -162,17 +161,9 @@ class Relay:
             log.info("NATS %s: reconnected; asking for the hello", self.url)
             self._refresh()
 
-        while True:
-            try:
-                nc = await nats.connect(self.url.split(","), error_cb=on_error,
-                                        disconnected_cb=on_disconnect,
-                                        reconnected_cb=on_reconnect,
-                                        **connect_options("egonorm-relay",
-                                                          self.reconnect_wait_s))
-                break
-            except Exception as e:  # nats-py raises several types; retry them all
-                log.warning("NATS %s: cannot connect (%s); retrying", self.url, e)
-                await asyncio.sleep(self.reconnect_wait_s)
+        nc = await connect_retrying(self.url, "egonorm-relay", self.reconnect_wait_s,
+                                    error_cb=on_error, disconnected_cb=on_disconnect,
+                                    reconnected_cb=on_reconnect)
         self.nc = nc
         await nc.subscribe(frames_wildcard(self.prefix), cb=self._on_frame,
                            pending_msgs_limit=self.pending_frames,
