@@ -100,21 +100,21 @@ def test_base_image_is_a_build_argument_defaulting_to_python_311_slim(
 
 def test_installs_the_package_not_editable_from_a_removed_copy(
         ins: list[Instruction]) -> None:
-    """The sources go to /tmp/src, are pip-installed (a regular install) and removed in the
+    """The sources go to /opt/egonorm-src, are pip-installed (a regular install) and removed in the
     same step, so nothing can import egonorm from the working directory /app."""
     steps = final(ins)
     runs = [i.args for i in steps if i.keyword == "RUN"]
     pattern = (r'\bpip install (\$\{PIP_CERT:\+--cert "\$PIP_CERT"\} )?'
-               r'"?/tmp/src(\[[\w,]+\])?"?(\s|$)')
+               r'"?/opt/egonorm-src(\[[\w,]+\])?"?(\s|$)')
     install = [r for r in runs if re.search(pattern, r)]
-    assert install and "rm -rf /tmp/src" in install[0], runs
+    assert install and "rm -rf /opt/egonorm-src" in install[0], runs
     assert "-e" not in shlex.split(install[0])
     for i in steps:
         if i.keyword == "COPY" and "--from" not in i.args:
             srcs, dst = i.args.split()[:-1], i.args.split()[-1]
             if any(s.split("/")[0] in ("egonorm_core", "server", "benchmarks", "pyproject.toml")
                    or s.startswith("clients/python") for s in srcs):
-                assert dst.startswith("/tmp/src"), i.args
+                assert dst.startswith("/opt/egonorm-src"), i.args
 
 
 def test_web_stage_takes_a_prepared_base(ins: list[Instruction]) -> None:
