@@ -185,7 +185,11 @@ def test_the_topology_runs(services: dict[str, Any], tmp_path: Path) -> None:
                 seqs: list[int] = []
                 while len(seqs) < 5:
                     msg = msgpack.unpackb(await asyncio.wait_for(ws.recv(), 30))
-                    if msg["type"] == "pose":
+                    if msg["type"] != "pose":
+                        continue
+                    # poses already on their way before the subscription took effect may
+                    # be of any stream; from the first `child` pose on, only `child`
+                    if seqs or msg["avatar"] == "child":
                         assert msg["avatar"] == "child"
                         seqs.append(msg["seq"])
                 return seqs
