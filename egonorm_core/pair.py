@@ -266,8 +266,10 @@ def solve_frame(perf: Any, enc: Any, av: Any, pr: Any, do_encode: bool) -> None:
                     src_capj[:, 1], cap_r_s, src_floor, limbs_s[:, 2], eff_r_s, ncomp, ctype,
                     cidx, plen, pseg, seg_vec, seg_len_s, seg_inv, params, ref, rloc, vloc,
                     vlen, coef, tau, lam, egap, sgap, effseg_s, hseg)
-        _mesh_gaps(src_P, src_verts, tris, limbs_s[:, 2], eff_r_s, keep, bounds_s, spheres_s,
-                   vnorm_s, nbr, mgap)
+        if relax or swivel_relax:
+            # only the relaxations read the performer's mesh gaps and culling tables
+            _mesh_gaps(src_P, src_verts, tris, limbs_s[:, 2], eff_r_s, keep, bounds_s,
+                       spheres_s, vnorm_s, nbr, mgap)
     place_vertices_into(tgt_vj, tgt_vl, G, P, tgt_verts)
     bounds_into(tgt_verts, bounds_t)
     triangle_spheres_into(tgt_verts, tris, spheres_t)
