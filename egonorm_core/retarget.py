@@ -39,6 +39,10 @@ _BONE_CHILD: dict[str, tuple[str, ...]] = {
     "leftFoot": ("leftToes",), "rightFoot": ("rightToes",),
 }
 
+#: joints without a mapped child whose rest alignment uses the body model's effector
+#: segment (index into ``BodyModel.eff_dir_local``)
+_SEGMENT_END: dict[str, int] = {"leftHand": 0, "rightHand": 1, "leftFoot": 2, "rightFoot": 3}
+
 
 @dataclass(frozen=True, eq=False)
 class Pose:
@@ -110,6 +114,16 @@ class Retargeter:
                 if cs >= 0 and ct >= 0:
                     a = np.array(quat.qbetween_s(*(ps0[cs] - ps0[s]), *(pt0[ct] - pt0[t])))
                     break
+            else:
+                if name in _SEGMENT_END:
+                    # a hand (or a foot without toes) has no mapped child: its bone is the
+                    # body model's hand/foot segment, so that a hand straight along the
+                    # forearm in the performer's calibration pose is straight on the avatar
+                    # whatever pose the two were calibrated in
+                    e = _SEGMENT_END[name]
+                    a = np.array(quat.qbetween_s(
+                        *quat.rotate(gs0[s], source.body.eff_dir_local[e]),
+                        *quat.rotate(gt0[t], target.body.eff_dir_local[e])))
             self._mode[t] = MODE_MAPPED
             self._src_index[t] = s
             self._C[t] = quat.mul(quat.mul(quat.conj(gs0[s]), quat.conj(a)), gt0[t])

@@ -59,3 +59,29 @@ def test_copy_keeps_world_bone_directions_across_rest_poses() -> None:
         dt = out[:, ht.index(b)] - out[:, ht.index(a)]
         cos = np.sum(ds * dt, 1) / np.linalg.norm(ds, axis=1) / np.linalg.norm(dt, axis=1)
         assert cos.min() > 1 - 1e-9, (a, b)
+
+
+@pytest.mark.parametrize("avatar", ["adult", "ogre", "longarms"])
+def test_copy_keeps_the_hand_segment_direction_across_rest_poses(avatar: str) -> None:
+    """The hand has no mapped child bone: its rest alignment uses the body model's hand
+    segment (wrist towards the fingers). The performer calibrated on a thinker frame with
+    the arms down, the avatars in a T-pose: on every frame the avatar's hand segment points
+    where the performer's does (a world-delta alignment would keep the avatar's hand in its
+    T-pose orientation in the performer's calibration pose: tens of degrees off)."""
+    from egonorm_core import quat
+    from egonorm_core.fk import forward
+    clip = read_bvh(DATA / "cmu_74_12_thinker.bvh")
+    motion, _, _ = clip_to_motion(clip)
+    perf = performer_from_clip(clip, "auto", 40, name="thinker")
+    tgt = load_character(avatar)
+    G0, P0 = perf.rest_world()
+    hs, ht = perf.humanoid, tgt.humanoid
+    fa = P0[hs.index("leftHand")] - P0[hs.index("leftLowerArm")]
+    assert abs(fa[1]) / np.linalg.norm(fa) > 0.5       # the arms are down, not a T-pose
+    out = Retargeter(perf, tgt, "copy").run(motion)
+    Gs, _ = forward(motion)
+    Gt, _ = forward(out)
+    for e, name in enumerate(("leftHand", "rightHand")):
+        ds = quat.rotate(Gs[:, hs.index(name)], perf.body.eff_dir_local[e])
+        dt = quat.rotate(Gt[:, ht.index(name)], tgt.body.eff_dir_local[e])
+        assert np.sum(ds * dt, axis=1).min() > 1 - 1e-9, name
