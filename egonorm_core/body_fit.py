@@ -5,9 +5,11 @@ Pure computation, no I/O. Steps of :func:`fit_body`:
 
 1. Start from the current model's resolved parameters (typical human proportions of the
    skeleton where nothing else is known).
-2. Motion bounds (:mod:`egonorm_core.body_bounds`; the whole fit when there are no holds):
-   the leg radii so the legs stay apart where they pass, the arm radii (or the torso) so
-   the arms hanging at the sides stay clear of the torso.
+2. Motion bounds (:mod:`egonorm_core.body_bounds`, :mod:`egonorm_core.body_arm_bounds`;
+   the whole fit when there are no holds): the leg radii so the legs stay apart where they
+   pass, the arm radii (or the torso) so the arms hanging at the sides stay clear of the
+   torso, the torso rings so the forearms do not pass through it in any pose, and the
+   forearm radius so clasped hands touch rather than overlap.
 3. Holds: Levenberg-Marquardt over the keys the holds' places may move (:data:`PLACE_KEYS`)
    minimising ``sum(rho(gap_t) / 1 mm^2) + sum(((x_k - x0_k) / (prior_sigma x0_k))^2)``
    plus each torso ring's depth / width ratio held near the typical one (``aspect_sigma``).
@@ -44,6 +46,7 @@ from .body import (
     BodyParamsError,
     build_body_model,
 )
+from .body_arm_bounds import ArmBoundSettings, arm_motion_bounds
 from .body_bounds import BoundSettings, arm_bounds, leg_axis_distances, leg_bounds, torso_span
 from .body_holds import Hold, PosedModel, TakePose, take_pose
 from .character import Character
@@ -101,6 +104,8 @@ class FitSettings:
 
     Attributes:
         bounds: the motion bounds' settings (:class:`~egonorm_core.body_bounds.BoundSettings`).
+        arms: the arm bounds' settings
+            (:class:`~egonorm_core.body_arm_bounds.ArmBoundSettings`).
         prior_sigma: relative spread of the typical values in the hold fit.
         robust_scale: hold gaps beyond this [m] weigh linearly, not quadratically.
         aspect_sigma: spread of each torso ring's depth / width around the typical ratio
@@ -109,6 +114,7 @@ class FitSettings:
     """
 
     bounds: BoundSettings = field(default_factory=BoundSettings)
+    arms: ArmBoundSettings = field(default_factory=ArmBoundSettings)
     prior_sigma: float = 0.25
     robust_scale: float = 0.005
     aspect_sigma: float = 0.15
@@ -282,6 +288,11 @@ def fit_body(ch: Character, take: TakePose, holds: Sequence[Hold] = (),
     for hd in holds:
         busy[hd.hand][hd.start:hd.end] = True
     arm_bounds(ch, _build(ch, v), take, v, typical, busy, s.bounds, notes, limits, progress)
+    H = ch.body.height
+    lower = {k: 1.05 * H * LIMITS[k.split("_", 1)[1] if k.startswith(_RINGS) else k][0]
+             for k in FIT_KEYS}
+    arm_motion_bounds(ch, lambda vals: _build(ch, vals), take, v, typical, busy,
+                      float(ch.body.hand_radius), lower, s.arms, notes, limits)
     if holds:
         free = [k for k in FIT_KEYS if any(k in PLACE_KEYS[h.place] for h in holds)]
         # repeated holds on one place are one touch, and the body is symmetric: the median

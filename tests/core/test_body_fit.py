@@ -180,8 +180,14 @@ def test_without_holds_the_motion_only_fit_keeps_typical_proportions(protocol_ta
     _, _, typical, take, _, _ = protocol_take
     r = fit_body(typical, take)
     assert r.residuals.shape == (0,) and r.holds == ()
-    # standing hip-width apart with arms clear: nothing to change
-    assert r.values == r.typical and r.notes == ()
+    # standing hip-width apart with arms clear of the torso: nothing changes but the forearm
+    # radius, which the palm resting on the other forearm bounds (body_arm_bounds: the
+    # wrist's distance to that forearm's axis), close to the known body's
+    rest = {k: v for k, v in r.values.items() if k != "lower_arm_radius"}
+    assert rest == {k: v for k, v in r.typical.items() if k != "lower_arm_radius"}
+    assert r.values["lower_arm_radius"] < r.typical["lower_arm_radius"]
+    assert abs(r.values["lower_arm_radius"] - KNOWN.lower_arm_radius) < 0.003
+    assert len(r.notes) == 1 and "other forearm" in r.notes[0]
 
 
 def test_legs_passing_close_shrink_the_leg_radii(protocol_take) -> None:
