@@ -83,8 +83,7 @@ def _time_reference(rt: Retargeter, motion, frames: int) -> np.ndarray:
     """Plain-numpy encode + decode of the four effectors (no IK), per frame."""
     a = rt.tables.arrays  # type: ignore[union-attr]
     perf, tgt = rt.source, rt.target
-    caps_s = np.stack([perf.body.cap_j0, perf.body.cap_j1], 1)
-    caps_t = np.stack([tgt.body.cap_j0, tgt.body.cap_j1], 1)
+    caps_s, caps_t = a["src_capj"], a["tgt_capj"]
     inv = {int(j): n for n, j in perf.humanoid.joints.items()}
     s = rt.settings
     out = []
@@ -103,14 +102,16 @@ def _time_reference(rt: Retargeter, motion, frames: int) -> np.ndarray:
             for c in range(n):
                 segs = a["seg_s"][a["pseg"][e, c, : a["plen"][e, c] - 1]]
                 paths.append([int(segs[0, 0])] + [int(x[1]) for x in segs])
-            enc = encode_ref(e, G, P, vs, perf.body.tris, caps_s, perf.body.cap_radius,
+            enc = encode_ref(e, G, P, vs, perf.body.tris, caps_s, a["cap_r_s"],
                              perf.body.floor_height, int(a["limbs_s"][e, 2]), a["eff_r_s"][e],
                              comps, paths, s.importance_power, s.proximity_eps,
-                             s.orientation_floor, s.tau_floor, s.surface_gap)
+                             s.orientation_floor, s.tau_floor, s.surface_gap,
+                             segment=a["effseg_s"][e], cap_off=a["capoff_s"])
             paths_t = [[tgt.humanoid.index(inv[j]) for j in p] for p in paths]
-            decode_ref(enc, Gt, Pt, a["fcorr"], vt, tgt.body.tris, caps_t, tgt.body.cap_radius,
+            decode_ref(enc, Gt, Pt, a["fcorr"], vt, tgt.body.tris, caps_t, a["cap_r_t"],
                        tgt.body.floor_height, int(a["limbs_t"][e, 2]), comps, paths_t, True,
-                       s.tau_floor, a["eff_r_t"][e])
+                       s.tau_floor, a["eff_r_t"][e], segment=a["effseg_t"][e],
+                       src_length=float(a["effseg_s"][e, 3]), cap_off=a["capoff_t"])
         out.append(time.perf_counter_ns() - t0)
     return np.array(out)
 

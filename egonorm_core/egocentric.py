@@ -26,7 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ._jit import njit
-from .geometry import capsule_point, closest_on_triangle
+from .geometry import capsule_ends, closest_on_triangle, segment_pair_param, segment_point
 from .quat import qmul_s, qrot_s
 
 COMP_TRI = 0
@@ -44,16 +44,22 @@ P_FAR_START = 12
 P_FAR_END = 13
 P_PUSH_SOFT = 14
 P_SEGMENT_RELAX = 15
+P_TARGET_RELAX = 16
+P_SIGNED_CAPS = 17
 #: appended by the pair tables: avatar / performer height, 1 / performer height [1/m]
-P_HRATIO = 16
-P_INV_HEIGHT = 17
+P_HRATIO = 18
+P_INV_HEIGHT = 19
 #: 4 values each: per effector, the gap of its surface to the floor in the calibration
 #: pose (0 for hands) of the performer and of the avatar [m]
-P_FLOOR_GAP_S = 18
-P_FLOOR_GAP_T = 22
+P_FLOOR_GAP_S = 20
+P_FLOOR_GAP_T = 24
 
 _TINY = 1e-12
 CONTACT_EPS = 1e-9
+#: pull of a hand/foot segment's point related to a capsule towards the middles of both
+#: segments (:func:`~egonorm_core.geometry.segment_pair_param`): it makes the pair unique
+#: where the two are parallel (a hand along a forearm, palms together) [-]
+PAIR_KAPPA = 0.1
 
 
 @njit
@@ -84,12 +90,15 @@ def _frame_quat(G: NDArray[np.float64], fcorr: NDArray[np.float64], j: int
 
 @njit
 def _capsule_reference(G: NDArray[np.float64], P: NDArray[np.float64],
-                       fcorr: NDArray[np.float64], j0: int, j1: int, radius: float, t: float,
+                       fcorr: NDArray[np.float64], j0: int, j1: int,
+                       off: NDArray[np.float64], i: int, radius: float, t: float,
                        lx: float, ly: float, lz: float) -> tuple[float, float, float]:
-    """Surface point of capsule j0->j1 at axial parameter t in the stored radial direction
-    (lx, ly, lz) of the j0 frame (radial on the cylinder part, as stored on the caps)."""
-    ax, ay, az = P[j0, 0], P[j0, 1], P[j0, 2]
-    dx, dy, dz = P[j1, 0] - ax, P[j1, 1] - ay, P[j1, 2] - az
+    """Surface point of capsule ``i`` (axis from j0, see
+    :func:`~egonorm_core.geometry.capsule_ends`) at axial parameter t in the stored radial
+    direction (lx, ly, lz) of the j0 frame (radial on the cylinder part, as stored on the
+    caps)."""
+    ax, ay, az, bx, by, bz = capsule_ends(G, P, j0, j1, off, i)
+    dx, dy, dz = bx - ax, by - ay, bz - az
     qx, qy, qz = ax + t * dx, ay + t * dy, az + t * dz
     fw, fx, fy, fz = _frame_quat(G, fcorr, j0)
     rx, ry, rz = qrot_s(fw, fx, fy, fz, lx, ly, lz)
@@ -111,8 +120,8 @@ def _capsule_reference(G: NDArray[np.float64], P: NDArray[np.float64],
 def reference_point(G: NDArray[np.float64], P: NDArray[np.float64], fcorr: NDArray[np.float64],
                     verts: NDArray[np.float64], tris: NDArray[np.int32],
                     cap_j0: NDArray[np.int32], cap_j1: NDArray[np.int32],
-                    cap_r: NDArray[np.float64], floor_h: float, typ: int, idx: int,
-                    ref: NDArray[np.float64], rloc: NDArray[np.float64],
+                    cap_r: NDArray[np.float64], cap_off: NDArray[np.float64], floor_h: float,
+                    typ: int, idx: int, ref: NDArray[np.float64], rloc: NDArray[np.float64],
                     ex: float, ey: float, ez: float) -> tuple[float, float, float]:
     """World position of a stored reference point on a (posed) component.
 
@@ -126,8 +135,8 @@ def reference_point(G: NDArray[np.float64], P: NDArray[np.float64], fcorr: NDArr
                 u * verts[a, 1] + v * verts[b, 1] + w * verts[c, 1],
                 u * verts[a, 2] + v * verts[b, 2] + w * verts[c, 2])
     if typ == COMP_CAP:
-        return _capsule_reference(G, P, fcorr, cap_j0[idx], cap_j1[idx], cap_r[idx], ref[0],
-                                  rloc[0], rloc[1], rloc[2])
+        return _capsule_reference(G, P, fcorr, cap_j0[idx], cap_j1[idx], cap_off, idx,
+                                  cap_r[idx], ref[0], rloc[0], rloc[1], rloc[2])
     return ex, floor_h, ez
 
 
@@ -144,7 +153,7 @@ def encode_into(G: NDArray[np.float64], P: NDArray[np.float64], fcorr: NDArray[n
                 verts: NDArray[np.float64], tris: NDArray[np.int32],
                 tri_frames: NDArray[np.float64],
                 cap_j0: NDArray[np.int32], cap_j1: NDArray[np.int32],
-                cap_r: NDArray[np.float64], floor_h: float,
+                cap_r: NDArray[np.float64], cap_off: NDArray[np.float64], floor_h: float,
                 eff: NDArray[np.int32], eff_r: NDArray[np.float64],
                 ncomp: NDArray[np.int32], ctype: NDArray[np.int32], cidx: NDArray[np.int32],
                 plen: NDArray[np.int32], pseg: NDArray[np.int32],
@@ -163,7 +172,8 @@ def encode_into(G: NDArray[np.float64], P: NDArray[np.float64], fcorr: NDArray[n
         fcorr: (J, 4) frame correction per joint (identity for the performer).
         verts: (V, 3) posed body-mesh vertices [m]; tris (T, 3); tri_frames (T, 9) from
             :func:`triangle_frames_into`.
-        cap_j0, cap_j1, cap_r: capsules (axis joints, radius [m]); floor_h: floor Y [m].
+        cap_j0, cap_j1, cap_r, cap_off: capsules (axis joints, radius [m], end offsets
+            (K, 4): see :func:`~egonorm_core.geometry.capsule_ends`); floor_h: floor Y [m].
         eff: (4,) effector joints; eff_r: (4,) effector radii [m].
         ncomp, ctype, cidx: (4,), (4, K), (4, K) component tables.
         plen, pseg: (4, K) path joint counts and (4, K, L-1) segment ids of each kinematic
@@ -182,11 +192,14 @@ def encode_into(G: NDArray[np.float64], P: NDArray[np.float64], fcorr: NDArray[n
             the effector joint's frame and length [m] (length 0: a point effector).
         hseg: (4, K, 2) output: per component the segment parameter s in [0, 1] of the
             effector point that relates to it (the segment point closest to the component,
-            found by one alternating projection from the joint) and c_h = |v_hat . d|, the
+            found by one alternating projection from the joint; for a capsule the point of
+            the two axes' closest pair, :func:`~egonorm_core.geometry.segment_pair_param`
+            with :data:`PAIR_KAPPA`) and c_h = |v_hat . d|, the
             segment's own term of Eq. 2 (its length s * L joins the kinematic path).
     """
     surf = 1.0 if params[P_SURFACE] > 0.5 else 0.0
     seg_relax = params[P_SEGMENT_RELAX] > 0.5
+    signed_caps = params[P_SIGNED_CAPS] > 0.5
     power = params[P_POWER]
     eps = params[P_EPS]
     ofloor = params[P_OFLOOR]
@@ -205,6 +218,9 @@ def encode_into(G: NDArray[np.float64], P: NDArray[np.float64], fcorr: NDArray[n
             cosn = 1.0
             # the effector point: the joint, then along the segment towards the component
             s_k = 0.0
+            # a capsule's outward radial unit at the effector point and its signed gap
+            cux = cuy = cuz = 0.0
+            csd = 0.0
             if typ == COMP_TRI:
                 a, b, c = tris[idx, 0], tris[idx, 1], tris[idx, 2]
                 u, v, w = closest_on_triangle(wx0, wy0, wz0,
@@ -229,18 +245,22 @@ def encode_into(G: NDArray[np.float64], P: NDArray[np.float64], fcorr: NDArray[n
                 xy = u * verts[a, 1] + v * verts[b, 1] + w * verts[c, 1]
                 xz = u * verts[a, 2] + v * verts[b, 2] + w * verts[c, 2]
             elif typ == COMP_CAP:
-                j0, j1 = cap_j0[idx], cap_j1[idx]
-                t, qx, qy, qz = capsule_point(P, j0, j1, wx0, wy0, wz0)
+                j0 = cap_j0[idx]
+                cax, cay, caz, cbx, cby, cbz = capsule_ends(G, P, j0, cap_j1[idx], cap_off, idx)
+                t, qx, qy, qz = segment_point(cax, cay, caz, cbx, cby, cbz, wx0, wy0, wz0)
                 # the relaxation's reference: the gap of the joint's sphere, or with the
                 # segment_relax setting of the sphere at the effector point related to
                 # this capsule (below)
                 sgap[e, k] = math.sqrt((wx0 - qx) ** 2 + (wy0 - qy) ** 2 + (wz0 - qz) ** 2) \
                     - cap_r[idx] - eff_r[e]
                 if seg_l > 0.0:
-                    s_k = _seg_param(qx - wx0, qy - wy0, qz - wz0, dx, dy, dz, seg_l)
+                    # the segment's point of the (regularised) closest pair with the axis
+                    s_k = segment_pair_param(wx0, wy0, wz0, seg_l * dx, seg_l * dy,
+                                             seg_l * dz, cax, cay, caz, cbx, cby, cbz,
+                                             PAIR_KAPPA)
                 px, py, pz = wx0 + s_k * seg_l * dx, wy0 + s_k * seg_l * dy, wz0 + s_k * seg_l * dz
                 if s_k > 0.0:
-                    t, qx, qy, qz = capsule_point(P, j0, j1, px, py, pz)
+                    t, qx, qy, qz = segment_point(cax, cay, caz, cbx, cby, cbz, px, py, pz)
                 if seg_relax:
                     sgap[e, k] = math.sqrt((px - qx) ** 2 + (py - qy) ** 2
                                            + (pz - qz) ** 2) - cap_r[idx] - eff_r[e]
@@ -250,7 +270,7 @@ def encode_into(G: NDArray[np.float64], P: NDArray[np.float64], fcorr: NDArray[n
                 if rn < 1e-9:
                     # on the axis: any radial direction; take the frame's first axis
                     rx, ry, rz = qrot_s(fw, fx, fy, fz, 1.0, 0.0, 0.0)
-                    ax, ay, az = P[j1, 0] - P[j0, 0], P[j1, 1] - P[j0, 1], P[j1, 2] - P[j0, 2]
+                    ax, ay, az = cbx - cax, cby - cay, cbz - caz
                     dd = ax * ax + ay * ay + az * az
                     if dd > _TINY:
                         kk = (rx * ax + ry * ay + rz * az) / dd
@@ -268,6 +288,8 @@ def encode_into(G: NDArray[np.float64], P: NDArray[np.float64], fcorr: NDArray[n
                 rloc[e, k, 2] = lz
                 r = cap_r[idx] / rn
                 xx, xy, xz = qx + r * rx, qy + r * ry, qz + r * rz
+                cux, cuy, cuz = rx / rn, ry / rn, rz / rn
+                csd = math.sqrt((px - qx) ** 2 + (py - qy) ** 2 + (pz - qz) ** 2) - cap_r[idx]
             else:
                 sgap[e, k] = wy0 - floor_h - eff_r[e]
                 # the lowest point of the segment (the sole)
@@ -276,25 +298,36 @@ def encode_into(G: NDArray[np.float64], P: NDArray[np.float64], fcorr: NDArray[n
                 xx, xy, xz = px, floor_h, pz
             vx, vy, vz = px - xx, py - xy, pz - xz
             vn = math.sqrt(vx * vx + vy * vy + vz * vz)
-            gmin = min(gmin, vn - eff_r[e])
+            # sv: the signed length of v; (ux, uy, uz) = v / sv, the direction the
+            # coefficients see (|v_hat . s_i|; zero at a contact)
+            sv = vn
+            inv_vn = 1.0 / vn if vn > CONTACT_EPS else 0.0
+            ux, uy, uz = vx * inv_vn, vy * inv_vn, vz * inv_vn
+            if typ == COMP_CAP and signed_caps:
+                # v along the capsule's outward radial, negative inside: the stored vector
+                # then passes continuously through the surface (|v| along +-v_hat would
+                # flip its direction there, and the decoded point would jump by twice the
+                # difference of the effector radii)
+                sv = csd
+                ux, uy, uz = cux, cuy, cuz
+            gmin = min(gmin, sv - eff_r[e])
             if typ == COMP_TRI:
                 sgap[e, k] = vn - eff_r[e]    # the mesh as a whole is the reference there
             hseg[e, k, 0] = s_k
             # Eq. 2-3 over the kinematic path
             tau_k = 0.0
             slen = 0.0
-            inv_vn = 1.0 / vn if vn > CONTACT_EPS else 0.0
             for i in range(plen[e, k] - 1):
                 sg = pseg[e, k, i]
                 sl = seg_len[sg]
                 slen += sl
                 # c_i = |v . s_i| / (|v| |s_i|); |s_i| c_i = |v . s_i| / |v|
-                dot = abs(vx * seg_vec[sg, 0] + vy * seg_vec[sg, 1] + vz * seg_vec[sg, 2])
-                coef[e, k, i] = dot * inv_vn * seg_inv[sg]
-                tau_k += dot * inv_vn
+                dot = abs(ux * seg_vec[sg, 0] + uy * seg_vec[sg, 1] + uz * seg_vec[sg, 2])
+                coef[e, k, i] = dot * seg_inv[sg]
+                tau_k += dot
             # the effector's own segment, from the joint to the effector point
             hl = s_k * seg_l
-            hdot = abs(vx * dx + vy * dy + vz * dz) * inv_vn
+            hdot = abs(ux * dx + uy * dy + uz * dz)
             hseg[e, k, 1] = hdot
             tau_k += hl * hdot
             slen += hl
@@ -303,12 +336,12 @@ def encode_into(G: NDArray[np.float64], P: NDArray[np.float64], fcorr: NDArray[n
             # stored: the unit direction and the normalized length (Eq. 3); with the
             # surface-gap setting the length is the gap between the effector's surface and
             # the component, |v| - r_e, so the avatar's own effector radius is added back
-            if vn > CONTACT_EPS:
-                hx, hy, hz = vx / vn, vy / vn, vz / vn
+            if vn > CONTACT_EPS or (typ == COMP_CAP and signed_caps):
+                hx, hy, hz = ux, uy, uz
                 # the floor's gap counts from the standing gap of the calibration pose, so
                 # the performer's stance maps onto the avatar's own stance
                 rest = params[P_FLOOR_GAP_S + e] if typ == COMP_FLOOR else 0.0
-                vlen[e, k] = (vn - surf * eff_r[e] - surf * rest) / tau_k
+                vlen[e, k] = (sv - surf * eff_r[e] - surf * rest) / tau_k
             else:
                 hx, hy, hz = 0.0, 0.0, 0.0
                 vlen[e, k] = 0.0
@@ -336,7 +369,7 @@ def encode_into(G: NDArray[np.float64], P: NDArray[np.float64], fcorr: NDArray[n
                 if vn > CONTACT_EPS:
                     cosn = vy / vn
             # importance = proximity x orientation
-            d = max(vn - eff_r[e], eps)
+            d = max(sv - eff_r[e], eps)
             if power == 2.0:
                 prox = 1.0 / (d * d)
             elif power == 1.0:
@@ -358,7 +391,7 @@ def decode_effector(e: int, G: NDArray[np.float64], P: NDArray[np.float64],
                     fcorr: NDArray[np.float64], verts: NDArray[np.float64],
                     tris: NDArray[np.int32], tri_frames: NDArray[np.float64],
                     cap_j0: NDArray[np.int32], cap_j1: NDArray[np.int32],
-                    cap_r: NDArray[np.float64], floor_h: float,
+                    cap_r: NDArray[np.float64], cap_off: NDArray[np.float64], floor_h: float,
                     eff: NDArray[np.int32], ncomp: NDArray[np.int32], ctype: NDArray[np.int32],
                     cidx: NDArray[np.int32], plen: NDArray[np.int32], pseg: NDArray[np.int32],
                     seg_len: NDArray[np.float64],
@@ -408,9 +441,9 @@ def decode_effector(e: int, G: NDArray[np.float64], P: NDArray[np.float64],
             wy = hx * tri_frames[idx, 1] + hy * tri_frames[idx, 4] + hz * tri_frames[idx, 7]
             wz = hx * tri_frames[idx, 2] + hy * tri_frames[idx, 5] + hz * tri_frames[idx, 8]
         elif typ == COMP_CAP:
-            xx, xy, xz = _capsule_reference(G, P, fcorr, cap_j0[idx], cap_j1[idx], cap_r[idx],
-                                            ref[e, k, 0], rloc[e, k, 0], rloc[e, k, 1],
-                                            rloc[e, k, 2])
+            xx, xy, xz = _capsule_reference(G, P, fcorr, cap_j0[idx], cap_j1[idx], cap_off,
+                                            idx, cap_r[idx], ref[e, k, 0], rloc[e, k, 0],
+                                            rloc[e, k, 1], rloc[e, k, 2])
             fw, fx, fy, fz = _frame_quat(G, fcorr, cap_j0[idx])
             wx, wy, wz = qrot_s(fw, fx, fy, fz, hx, hy, hz)
         else:

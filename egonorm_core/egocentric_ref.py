@@ -15,6 +15,8 @@ from numpy.typing import NDArray
 from .quat import to_matrix
 
 COMP_TRI, COMP_CAP, COMP_FLOOR = 0, 1, 2
+#: as egonorm_core.egocentric.PAIR_KAPPA (a constant of the method, not shared code)
+PAIR_KAPPA = 0.1
 
 
 def _seg_closest(p: NDArray, a: NDArray, b: NDArray) -> tuple[float, NDArray]:
@@ -22,6 +24,38 @@ def _seg_closest(p: NDArray, a: NDArray, b: NDArray) -> tuple[float, NDArray]:
     dd = float(d @ d)
     t = 0.0 if dd <= 1e-12 else float(np.clip((p - a) @ d / dd, 0.0, 1.0))
     return t, a + t * d
+
+
+def pair_param_ref(w: NDArray, u: NDArray, a: NDArray, b: NDArray, kappa: float) -> float:
+    """s of the minimiser (s, t) in the unit square of
+    |w + s u - a - t (b - a)|^2 + kappa^2 (|u|^2 (s - 1/2)^2 + |b - a|^2 (t - 1/2)^2):
+    the interior stationary point if it is inside, else the best boundary point (on each
+    edge the clamped 1-D minimum of the quadratic)."""
+    e = b - a
+    r = w - a
+    ms, mt = kappa ** 2 * float(u @ u), kappa ** 2 * float(e @ e)
+
+    def cost(st: NDArray) -> float:
+        d = r + st[0] * u - st[1] * e
+        return float(d @ d + ms * (st[0] - 0.5) ** 2 + mt * (st[1] - 0.5) ** 2)
+
+    hess = np.array([[u @ u + ms, -(u @ e)], [-(u @ e), e @ e + mt]])
+    grad0 = np.array([u @ r - 0.5 * ms, -(e @ r) - 0.5 * mt])  # gradient / 2 at (0, 0)
+    if np.linalg.det(hess) > 1e-12:
+        st = np.linalg.solve(hess, -grad0)
+        if np.all((st >= 0.0) & (st <= 1.0)):
+            return float(st[0])
+    cands = []
+    for fixed in (0, 1):
+        for val in (0.0, 1.0):
+            other = 1 - fixed
+            st = np.zeros(2)
+            st[fixed] = val
+            h = hess[other, other]
+            g = grad0[other] + hess[other, fixed] * val
+            st[other] = np.clip(-g / h, 0.0, 1.0) if h > 1e-12 else 0.5
+            cands.append(st)
+    return float(min(cands, key=cost)[0])
 
 
 def closest_on_triangle_ref(p: NDArray, a: NDArray, b: NDArray, c: NDArray) -> NDArray:
@@ -71,16 +105,28 @@ def _tri_frame(verts: NDArray, tri: NDArray) -> NDArray:
     return np.array([e1, np.cross(n, e1), n])  # rows
 
 
+def cap_ends_ref(G: NDArray, P: NDArray, caps: NDArray, cap_off: NDArray | None,
+                 idx: int) -> tuple[NDArray, NDArray]:
+    """Axis end points of capsule ``idx``: joints caps[idx], or with a positive length in
+    ``cap_off`` (K, 4) the start joint and the point that far along the offset direction
+    (in the start joint's frame)."""
+    j0, j1 = caps[idx]
+    if cap_off is not None and cap_off[idx, 3] > 0:
+        return P[j0], P[j0] + cap_off[idx, 3] * (to_matrix(G[j0]) @ cap_off[idx, :3])
+    return P[j0], P[j1]
+
+
 def ref_point(kind: int, idx: int, G: NDArray, P: NDArray, fcorr: NDArray, verts: NDArray,
               tris: NDArray, caps: NDArray, cap_r: NDArray, floor_h: float, ref: NDArray,
-              rloc: NDArray, p_e: NDArray) -> NDArray:
+              rloc: NDArray, p_e: NDArray, cap_off: NDArray | None = None) -> NDArray:
     """World reference point of a component from its stored coordinates."""
     if kind == COMP_TRI:
         return ref @ verts[tris[idx]]
     if kind == COMP_CAP:
-        j0, j1 = caps[idx]
-        axis = P[j1] - P[j0]
-        q = P[j0] + ref[0] * axis
+        j0 = caps[idx][0]
+        a, b = cap_ends_ref(G, P, caps, cap_off, idx)
+        axis = b - a
+        q = a + ref[0] * axis
         frame = to_matrix(_qmul(G[j0], fcorr[j0]))
         r = frame @ rloc
         if 0.0 < ref[0] < 1.0:  # cylinder part: radial; end caps: as stored
@@ -101,7 +147,8 @@ def encode_ref(e: int, G: NDArray, P: NDArray, verts: NDArray, tris: NDArray, ca
                cap_r: NDArray, floor_h: float, eff: int, eff_r: float, comps: NDArray,
                paths: list[list[int]], power: float, eps: float, ofloor: float,
                tfloor: float, surface_gap: bool = True, floor_rest: float = 0.0,
-               segment: NDArray | None = None) -> RefEncoding:
+               segment: NDArray | None = None, cap_off: NDArray | None = None,
+               signed_caps: bool = True) -> RefEncoding:
     """Encode effector joint ``eff`` against components ``comps`` (K, 2: type, index);
     ``floor_rest`` is the standing gap [m] subtracted from the floor's gap; ``segment`` (4,)
     the effector's segment (unit direction in the joint frame, length; None: a point)."""
@@ -120,12 +167,14 @@ def encode_ref(e: int, G: NDArray, P: NDArray, verts: NDArray, tris: NDArray, ca
 
     for k, (kind, idx) in enumerate(comps):
         cosn = 1.0
+        radial, cap_sd = np.zeros(3), 0.0
         # the effector point: one projection of the joint's closest point onto the segment
         if kind == COMP_TRI:
             bary = closest_on_triangle_ref(wrist, *verts[tris[idx]])
             s_k = along(bary @ verts[tris[idx]])
         elif kind == COMP_CAP:
-            s_k = along(_seg_closest(wrist, P[caps[idx][0]], P[caps[idx][1]])[1])
+            a_, b_ = cap_ends_ref(G, P, caps, cap_off, idx)
+            s_k = pair_param_ref(wrist, length * d, a_, b_, PAIR_KAPPA) if length > 0 else 0.0
         else:
             s_k = 1.0 if length > 0 and d[1] < 0 else 0.0
         out.hs[k] = s_k
@@ -133,37 +182,41 @@ def encode_ref(e: int, G: NDArray, P: NDArray, verts: NDArray, tris: NDArray, ca
         if kind == COMP_TRI:
             out.ref[k] = closest_on_triangle_ref(p, *verts[tris[idx]])
         elif kind == COMP_CAP:
-            j0, j1 = caps[idx]
-            t, q = _seg_closest(p, P[j0], P[j1])
+            j0 = caps[idx][0]
+            a, b = cap_ends_ref(G, P, caps, cap_off, idx)
+            t, q = _seg_closest(p, a, b)
             r = p - q
             frame = to_matrix(G[j0])
             if np.linalg.norm(r) < 1e-9:  # on the axis: the frame's first axis, made radial
-                u = (P[j1] - P[j0]) / np.linalg.norm(P[j1] - P[j0])
+                u = (b - a) / np.linalg.norm(b - a)
                 r = frame[:, 0] - (frame[:, 0] @ u) * u
+            cap_sd = float(np.linalg.norm(p - q)) - float(cap_r[idx])
             r = r / np.linalg.norm(r)
+            radial = r
             loc = frame.T @ r
             out.ref[k] = [t, 0, 0]
             out.rloc[k] = loc / np.linalg.norm(loc)
         x = ref_point(kind, idx, G, P, ident, verts, tris, caps, cap_r, floor_h, out.ref[k],
-                      out.rloc[k], p)
+                      out.rloc[k], p, cap_off)
         v = p - x
         vn = float(np.linalg.norm(v))
+        signed = kind == COMP_CAP and signed_caps
+        # the signed capsule vector: along the outward radial, negative inside
+        u = radial if signed else (v / vn if vn > 1e-9 else np.zeros(3))
+        sv = cap_sd if signed else vn
         segs = np.diff(P[paths[k]], axis=0)
         lens = np.linalg.norm(segs, axis=1)
-        if vn > 1e-9:
-            ok = lens > 1e-12
-            c = np.zeros(len(segs))
-            c[ok] = np.abs(segs[ok] @ v) / (lens[ok] * vn)
-        else:
-            c = np.zeros(len(segs))
+        ok = lens > 1e-12
+        c = np.zeros(len(segs))
+        c[ok] = np.abs(segs[ok] @ u) / lens[ok]
         out.coef[k, : len(c)] = c
-        out.hc[k] = abs(float(v @ d)) / vn if vn > 1e-9 else 0.0
+        out.hc[k] = abs(float(u @ d))
         hl = s_k * length
         tau = max(float(lens @ c) + hl * out.hc[k], tfloor * (float(lens.sum()) + hl), 1e-12)
         out.tau[k] = tau
-        h = v / vn if vn > 1e-9 else np.zeros(3)
+        h = u
         off = (eff_r + (floor_rest if kind == COMP_FLOOR else 0.0)) if surface_gap else 0.0
-        out.vlen[k] = (vn - off) / tau if vn > 1e-9 else 0.0
+        out.vlen[k] = (sv - off) / tau if (vn > 1e-9 or signed) else 0.0
         if kind == COMP_TRI:
             fr = _tri_frame(verts, tris[idx])
             out.vloc[k] = fr @ h
@@ -175,7 +228,7 @@ def encode_ref(e: int, G: NDArray, P: NDArray, verts: NDArray, tris: NDArray, ca
             out.vloc[k] = h
             if vn > 1e-9:
                 cosn = v[1] / vn
-        prox = 1.0 / max(vn - eff_r, eps) ** power
+        prox = 1.0 / max(sv - eff_r, eps) ** power
         out.lam[k] = prox * (ofloor + (1 - ofloor) * max(cosn, 0.0))
     out.lam /= out.lam.sum()
     return out
@@ -185,7 +238,8 @@ def decode_ref(enc: RefEncoding, G: NDArray, P: NDArray, fcorr: NDArray, verts: 
                tris: NDArray, caps: NDArray, cap_r: NDArray, floor_h: float, eff: int,
                comps: NDArray, paths: list[list[int]], normalized: bool = True,
                tfloor: float = 0.05, radd: float = 0.0, fadd: float = 0.0,
-               segment: NDArray | None = None, src_length: float = 0.0) -> NDArray:
+               segment: NDArray | None = None, src_length: float = 0.0,
+               cap_off: NDArray | None = None) -> NDArray:
     """Target position (3,) of the effector on the posed avatar (Eq. 4, weighted);
     ``radd`` is the effector radius added back with the surface-gap setting, ``fadd`` the
     avatar's standing gap added back for the floor; ``segment`` the avatar's effector
@@ -213,7 +267,7 @@ def decode_ref(enc: RefEncoding, G: NDArray, P: NDArray, fcorr: NDArray, verts: 
             w = enc.vloc[k]
         off = s_k * src_length * (tau / enc.tau[k]) * d
         x = ref_point(kind, idx, G, P, fcorr, verts, tris, caps, cap_r, floor_h, enc.ref[k],
-                      enc.rloc[k], P[eff] + off)
+                      enc.rloc[k], P[eff] + off, cap_off)
         add = radd + (fadd if kind == COMP_FLOOR else 0.0)
         length_k = add + tau * enc.vlen[k] if np.any(enc.vloc[k] != 0) else 0.0
         out += enc.lam[k] * (x + length_k * w - off)

@@ -11,6 +11,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ._jit import njit
+from .quat import qrot_s
 
 _TINY = 1e-12
 
@@ -119,6 +120,86 @@ def capsule_point(P: NDArray[np.float64], j0: int, j1: int, px: float, py: float
         t = ((px - ax) * dx + (py - ay) * dy + (pz - az) * dz) / dd
         t = min(max(t, 0.0), 1.0)
     return t, ax + t * dx, ay + t * dy, az + t * dz
+
+
+@njit
+def capsule_ends(G: NDArray[np.float64], P: NDArray[np.float64], j0: int, j1: int,
+                 off: NDArray[np.float64], i: int
+                 ) -> tuple[float, float, float, float, float, float]:
+    """Axis end points (a, b) [m] of capsule ``i`` from joint j0: b is joint j1, or with a
+    positive length in ``off`` (K, 4: unit direction in j0's frame, length) the point that
+    far from j0 along that direction (a hand's capsule: wrist to fingertips)."""
+    ax, ay, az = P[j0, 0], P[j0, 1], P[j0, 2]
+    ln = off[i, 3]
+    if ln > 0.0:
+        rx, ry, rz = qrot_s(G[j0, 0], G[j0, 1], G[j0, 2], G[j0, 3], off[i, 0], off[i, 1],
+                            off[i, 2])
+        return ax, ay, az, ax + ln * rx, ay + ln * ry, az + ln * rz
+    return ax, ay, az, P[j1, 0], P[j1, 1], P[j1, 2]
+
+
+@njit
+def segment_point(ax: float, ay: float, az: float, bx: float, by: float, bz: float,
+                  px: float, py: float, pz: float) -> tuple[float, float, float, float]:
+    """Axial parameter t in [0, 1] and point of the segment a->b closest to p."""
+    dx, dy, dz = bx - ax, by - ay, bz - az
+    dd = dx * dx + dy * dy + dz * dz
+    t = 0.0
+    if dd > _TINY:
+        t = ((px - ax) * dx + (py - ay) * dy + (pz - az) * dz) / dd
+        t = min(max(t, 0.0), 1.0)
+    return t, ax + t * dx, ay + t * dy, az + t * dz
+
+
+@njit
+def _pair_cost(rx: float, ry: float, rz: float, ux: float, uy: float, uz: float,
+               ex: float, ey: float, ez: float, ms: float, mt: float, s: float, t: float
+               ) -> float:
+    dx, dy, dz = rx + s * ux - t * ex, ry + s * uy - t * ey, rz + s * uz - t * ez
+    return dx * dx + dy * dy + dz * dz + ms * (s - 0.5) ** 2 + mt * (t - 0.5) ** 2
+
+
+@njit
+def segment_pair_param(wx: float, wy: float, wz: float, ux: float, uy: float, uz: float,
+                       ax: float, ay: float, az: float, bx: float, by: float, bz: float,
+                       kappa: float) -> float:
+    """Parameter s in [0, 1] of the point w + s u of one segment in the pair (s, t) that
+    minimises |w + s u - a - t (b - a)|^2 + (kappa |u|)^2 (s - 1/2)^2
+    + (kappa |b - a|)^2 (t - 1/2)^2 over the unit square: the closest points of the two
+    segments, made unique (and continuous in the segments) where they are parallel by the
+    small pull towards their middles."""
+    ex, ey, ez = bx - ax, by - ay, bz - az
+    rx, ry, rz = wx - ax, wy - ay, wz - az
+    uu = ux * ux + uy * uy + uz * uz
+    ee = ex * ex + ey * ey + ez * ez
+    ue = ux * ex + uy * ey + uz * ez
+    ur = ux * rx + uy * ry + uz * rz
+    er = ex * rx + ey * ry + ez * rz
+    ms = kappa * kappa * uu
+    mt = kappa * kappa * ee
+    a11, a22 = uu + ms, ee + mt
+    b1, b2 = -ur + 0.5 * ms, er + 0.5 * mt
+    det = a11 * a22 - ue * ue
+    if det > _TINY:
+        s = (b1 * a22 + ue * b2) / det
+        t = (a11 * b2 + ue * b1) / det
+        if 0.0 <= s <= 1.0 and 0.0 <= t <= 1.0:
+            return s
+    # on the square's boundary: the best of the four edges (each a clamped 1-D minimum)
+    best_s, best_c = 0.5, 1e300
+    for k in range(4):
+        if k < 2:
+            t = float(k)
+            s = (b1 + ue * t) / a11 if a11 > _TINY else 0.5
+            s = min(max(s, 0.0), 1.0)
+        else:
+            s = float(k - 2)
+            t = (b2 + ue * s) / a22 if a22 > _TINY else 0.5
+            t = min(max(t, 0.0), 1.0)
+        c = _pair_cost(rx, ry, rz, ux, uy, uz, ex, ey, ez, ms, mt, s, t)
+        if c < best_c:
+            best_c, best_s = c, s
+    return best_s
 
 
 @njit

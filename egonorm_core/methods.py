@@ -62,6 +62,16 @@ class MethodSettings:
             point the encoder related to it (the point along the segment), at the
             performer's gap of that point, instead of the wrist/ankle joint's sphere at the
             joint's gap (with ``effector_segments``; the decode preserves that point).
+        signed_capsules: a hand or foot point's vector to a capsule runs along the
+            capsule's outward radial with a signed length (negative inside), so that it
+            changes continuously as the point passes through the capsule's surface;
+            off: along +-v with its length (the paper's v = p - x).
+        hand_contact: each hand relates to the other hand's capsule (wrist to fingertips)
+            as a component of its own, so that hands together stay together; off: the
+            other hand is reached only through the other forearm's capsule.
+        target_relax: where the elbow's swivel cannot keep the forearm out of the torso
+            (a straight arm), move the hand's target until it does
+            (:mod:`egonorm_core.limb_relax`); with ``swivel_relax``.
         filter_min_cutoff: One Euro filter on the decoded hand/foot targets: cutoff at
             rest [Hz]; 0 (default) switches it off. Stateful: trades jitter for lag.
         filter_beta: its speed coefficient [s/m]; filter_d_cutoff: its derivative cutoff [Hz].
@@ -83,6 +93,9 @@ class MethodSettings:
     effector_segments: bool = True
     push_soft: float = 0.0
     segment_relax: bool = False
+    target_relax: bool = True
+    hand_contact: bool = True
+    signed_capsules: bool = True
     filter_min_cutoff: float = 0.0
     filter_beta: float = 0.5
     filter_d_cutoff: float = 1.0
@@ -109,7 +122,8 @@ class MethodSettings:
                          float(self.penetration_relax), float(self.swivel_relax),
                          float(self.sweep), float(self.swivel_steps), self.swivel_step_rad,
                          float(self.surface_gap), self.clearance_keep, self.far_start,
-                         self.far_end, self.push_soft, float(self.segment_relax)])
+                         self.far_end, self.push_soft, float(self.segment_relax),
+                         float(self.target_relax), float(self.signed_capsules)])
 
     def as_dict(self) -> dict[str, Any]:
         """Plain dict (for reports)."""

@@ -31,6 +31,7 @@ from .egocentric import (
     P_INV_HEIGHT,
     P_PUSH_SOFT,
     P_SEGMENT_RELAX,
+    P_TARGET_RELAX,
     decode_effector,
     encode_into,
     segments_into,
@@ -40,6 +41,7 @@ from .fk import fk_into
 from .geometry import (
     bounds_into,
     box_distance,
+    capsule_ends,
     mesh_signed_distance,
     triangle_frame,
     triangle_frames_into,
@@ -47,6 +49,7 @@ from .geometry import (
     vertex_normals_into,
 )
 from .ik import apply_limb, limb_plane, solve_middle
+from .limb_relax import clearance, swivel_relax, target_relax
 from .methods import FLAG_MKM, FLAG_RD
 from .quat import qrot_s
 
@@ -74,7 +77,8 @@ def _push_out(e: int, px: float, py: float, pz: float, r_e: float, je: int,
               hseg: NDArray[np.float64], P: NDArray[np.float64],
               verts: NDArray[np.float64], tris: NDArray[np.int32],
               cap_j0: NDArray[np.int32], cap_j1: NDArray[np.int32],
-              cap_r: NDArray[np.float64], floor_h: float, ncomp: NDArray[np.int32],
+              cap_r: NDArray[np.float64], cap_off: NDArray[np.float64], floor_h: float,
+              ncomp: NDArray[np.int32],
               ctype: NDArray[np.int32], cidx: NDArray[np.int32], bounds: NDArray[np.float64],
               spheres: NDArray[np.float64], vnormals: NDArray[np.float64],
               nbr: NDArray[np.int32], sgap: NDArray[np.float64], mgap: NDArray[np.float64],
@@ -109,10 +113,9 @@ def _push_out(e: int, px: float, py: float, pz: float, r_e: float, je: int,
             typ = ctype[e, k]
             if typ == COMP_CAP:
                 i = cidx[e, k]
-                a0, a1 = cap_j0[i], cap_j1[i]
-                dx = P[a1, 0] - P[a0, 0]
-                dy = P[a1, 1] - P[a0, 1]
-                dz = P[a1, 2] - P[a0, 2]
+                cax, cay, caz, cbx, cby, cbz = capsule_ends(G, P, cap_j0[i], cap_j1[i],
+                                                            cap_off, i)
+                dx, dy, dz = cbx - cax, cby - cay, cbz - caz
                 dd = dx * dx + dy * dy + dz * dz
                 # the effector point that relates to this capsule: the joint moved along
                 # the avatar's hand/foot segment by the encoder's s (zero: the joint)
@@ -120,10 +123,9 @@ def _push_out(e: int, px: float, py: float, pz: float, r_e: float, je: int,
                 ox, oy, oz = sl * sx_, sl * sy_, sl * sz_
                 t = 0.0
                 if dd > 1e-12:
-                    t = ((px + ox - P[a0, 0]) * dx + (py + oy - P[a0, 1]) * dy
-                         + (pz + oz - P[a0, 2]) * dz) / dd
+                    t = ((px + ox - cax) * dx + (py + oy - cay) * dy + (pz + oz - caz) * dz) / dd
                     t = min(max(t, 0.0), 1.0)
-                qx, qy, qz = P[a0, 0] + t * dx, P[a0, 1] + t * dy, P[a0, 2] + t * dz
+                qx, qy, qz = cax + t * dx, cay + t * dy, caz + t * dz
                 rx, ry, rz = px + ox - qx, py + oy - qy, pz + oz - qz
                 rn = np.sqrt(rx * rx + ry * ry + rz * rz)
                 allowed = min(sgap[e, k], g_keep) * hratio if relative else 0.0
@@ -196,25 +198,6 @@ def _mesh_gaps(P: NDArray[np.float64], verts: NDArray[np.float64], tris: NDArray
 
 
 @njit
-def _clearance(verts: NDArray[np.float64], tris: NDArray[np.int32], bounds: NDArray[np.float64],
-               spheres: NDArray[np.float64], vnormals: NDArray[np.float64],
-               nbr: NDArray[np.int32], radius: float,
-               mx: float, my: float, mz: float, wx: float, wy: float, wz: float) -> float:
-    """Smallest clearance [m] of the lower bone (a capsule of ``radius`` from the middle
-    joint m to the end w) from the mesh, sampled at 0, 1/4, 1/2 and 3/4 of its length:
-    signed mesh distance minus the radius (a point outside the mesh's bounds counts with its
-    distance to the bounds, a lower bound that is enough to tell it is clear)."""
-    out = 1e300
-    for f in (0.0, 0.25, 0.5, 0.75):
-        x, y, z = mx + f * (wx - mx), my + f * (wy - my), mz + f * (wz - mz)
-        d = box_distance(bounds, x, y, z)
-        if d <= radius:
-            d = mesh_signed_distance(verts, tris, spheres, vnormals, nbr, x, y, z)[0]
-        out = min(out, d - radius)
-    return out
-
-
-@njit
 def solve_frame(perf: Any, enc: Any, av: Any, pr: Any, do_encode: bool) -> None:
     """One frame of an IK-based method on the avatar's copy pose (modified in place).
 
@@ -231,6 +214,7 @@ def solve_frame(perf: Any, enc: Any, av: Any, pr: Any, do_encode: bool) -> None:
     """
     src_G, src_P, src_vj, src_vl = perf.G, perf.P, perf.vj, perf.vl
     src_capj, src_floor, src_ident, cap_r_s = perf.capj, perf.floor, perf.ident, perf.cap_r
+    capoff_s, capoff_t = perf.capoff, av.capoff
     eff_r_s, effseg_s, limbs_s = perf.eff_r, perf.effseg, perf.limbs
     src_verts, frames_s, bounds_s, spheres_s = enc.verts, enc.frames, enc.bounds, enc.spheres
     vnorm_s, seg_len_s = enc.vnorm, enc.seg_len
@@ -248,7 +232,8 @@ def solve_frame(perf: Any, enc: Any, av: Any, pr: Any, do_encode: bool) -> None:
     limb_ratio, params, fparams = pr.limb_ratio, pr.params, pr.fparams
     flag = int(params[P_FLAG])
     relax = params[5] > 0.5
-    swivel_relax = params[6] > 0.5
+    swivel_on = params[6] > 0.5
+    target_relax_on = params[P_TARGET_RELAX] > 0.5
     # the capsule relaxation keeps out the encoder's segment point (needs an encoding)
     seg_relax = flag != FLAG_MKM and params[P_SEGMENT_RELAX] > 0.5
     steps = int(params[8])
@@ -263,10 +248,10 @@ def solve_frame(perf: Any, enc: Any, av: Any, pr: Any, do_encode: bool) -> None:
         triangle_frames_into(src_verts, tris, frames_s)
         segments_into(src_P, seg_s, seg_vec, seg_len_s, seg_inv)
         encode_into(src_G, src_P, src_ident, src_verts, tris, frames_s, src_capj[:, 0],
-                    src_capj[:, 1], cap_r_s, src_floor, limbs_s[:, 2], eff_r_s, ncomp, ctype,
-                    cidx, plen, pseg, seg_vec, seg_len_s, seg_inv, params, ref, rloc, vloc,
-                    vlen, coef, tau, lam, egap, sgap, effseg_s, hseg)
-        if relax or swivel_relax:
+                    src_capj[:, 1], cap_r_s, capoff_s, src_floor, limbs_s[:, 2], eff_r_s,
+                    ncomp, ctype, cidx, plen, pseg, seg_vec, seg_len_s, seg_inv, params, ref,
+                    rloc, vloc, vlen, coef, tau, lam, egap, sgap, effseg_s, hseg)
+        if relax or swivel_on:
             # only the relaxations read the performer's mesh gaps and culling tables
             _mesh_gaps(src_P, src_verts, tris, limbs_s[:, 2], eff_r_s, keep, bounds_s,
                        spheres_s, vnorm_s, nbr, mgap)
@@ -296,8 +281,8 @@ def solve_frame(perf: Any, enc: Any, av: Any, pr: Any, do_encode: bool) -> None:
             radd = surf * (eff_r_s[e] if flag == FLAG_RD else eff_r_t[e])
             fadd = surf * params[(P_FLOOR_GAP_S if flag == FLAG_RD else P_FLOOR_GAP_T) + e]
             tx, ty, tz = decode_effector(e, G, P, fcorr, tgt_verts, tris, frames_t,
-                                         tgt_capj[:, 0], tgt_capj[:, 1], cap_r_t, tgt_floor,
-                                         limbs_t[:, 2], ncomp, ctype, cidx, plen, pseg,
+                                         tgt_capj[:, 0], tgt_capj[:, 1], cap_r_t, capoff_t,
+                                         tgt_floor, limbs_t[:, 2], ncomp, ctype, cidx, plen, pseg,
                                          seg_len_t, ref, rloc, vloc, vlen, coef, tau, lam,
                                          flag != FLAG_RD, params[3], radd, fadd, effseg_t,
                                          hseg, effseg_s[e, 3])
@@ -329,8 +314,8 @@ def solve_frame(perf: Any, enc: Any, av: Any, pr: Any, do_encode: bool) -> None:
             for _ in range(3):
                 tx, ty, tz = _push_out(e, tx, ty, tz, eff_r_t[e], je, G, effseg_t, hseg, P,
                                        tgt_verts, tris,
-                                       tgt_capj[:, 0], tgt_capj[:, 1], cap_r_t, tgt_floor,
-                                       ncomp, ctype, cidx, bounds_t, spheres_t, vnorm_t,
+                                       tgt_capj[:, 0], tgt_capj[:, 1], cap_r_t, capoff_t,
+                                       tgt_floor, ncomp, ctype, cidx, bounds_t, spheres_t, vnorm_t,
                                        nbr, sgap, mgap, egap, keep, hratio,
                                        flag != FLAG_MKM, params[P_PUSH_SOFT], seg_relax)
                 dx, dy, dz = tx - sx, ty - sy, tz - sz
@@ -343,8 +328,8 @@ def solve_frame(perf: Any, enc: Any, av: Any, pr: Any, do_encode: bool) -> None:
         targets[e, 2] = tz
         _, _, _, px, py, pz = limb_plane(G, P, ju, jl, je)
         mx, my, mz, wx, wy, wz = solve_middle(sx, sy, sz, l1, l2, tx, ty, tz, px, py, pz, 0.0)
-        if swivel_relax and e < 2 and tris.shape[0] > 0:
-            c0 = _clearance(tgt_verts, tris, bounds_t, spheres_t, vnorm_t, nbr,
+        if swivel_on and e < 2 and tris.shape[0] > 0:
+            c0 = clearance(tgt_verts, tris, bounds_t, spheres_t, vnorm_t, nbr,
                             cap_r_t[arm_cap[e]],
                             mx, my, mz, wx, wy, wz)
             need = -1e-3 * hratio
@@ -352,78 +337,24 @@ def solve_frame(perf: Any, enc: Any, av: Any, pr: Any, do_encode: bool) -> None:
                 # the performer's own clearance: only undo penetration the performer did not
                 # make
                 sl, se2 = limbs_s[e, 1], limbs_s[e, 2]
-                cs = _clearance(src_verts, tris, bounds_s, spheres_s, vnorm_s, nbr,
+                cs = clearance(src_verts, tris, bounds_s, spheres_s, vnorm_s, nbr,
                                 cap_r_s[arm_cap[e]],
                                 src_P[sl, 0], src_P[sl, 1],
                                 src_P[sl, 2], src_P[se2, 0], src_P[se2, 1], src_P[se2, 2])
                 # compared relative to body size (height ratio avatar / performer)
                 need = min(0.0, cs * hratio) - 1e-3 * hratio
             if c0 < need:
-                best = c0
-                best_a = 0.0
-                bm = (mx, my, mz, wx, wy, wz)
-                found = False
-                for s in range(1, steps + 1):
-                    found = False
-                    for sign in (1.0, -1.0):
-                        cand = solve_middle(sx, sy, sz, l1, l2, tx, ty, tz, px, py, pz,
-                                            sign * s * step)
-                        c = _clearance(tgt_verts, tris, bounds_t, spheres_t, vnorm_t, nbr,
-                                       cap_r_t[arm_cap[e]], cand[0], cand[1], cand[2],
-                                       cand[3], cand[4], cand[5])
-                        if c > best:
-                            best = c
-                            best_a = sign * s * step
-                            bm = cand
-                        if c >= need + 1e-3:
-                            found = True
-                            # the smallest swivel that clears, by bisection between the
-                            # last angle that did not and this one: the swivel then moves
-                            # continuously with the pose instead of in steps
-                            lo, hi = sign * (s - 1) * step, sign * s * step
-                            for _ in range(8):
-                                mid = 0.5 * (lo + hi)
-                                cm = solve_middle(sx, sy, sz, l1, l2, tx, ty, tz, px, py, pz,
-                                                  mid)
-                                c = _clearance(tgt_verts, tris, bounds_t, spheres_t, vnorm_t,
-                                               nbr, cap_r_t[arm_cap[e]], cm[0], cm[1], cm[2],
-                                               cm[3], cm[4], cm[5])
-                                if c >= need:
-                                    hi = mid
-                                    bm = cm
-                                else:
-                                    lo = mid
-                            break
-                    if found:
-                        break
-                if not found:
-                    # nothing clears: the best swivel near the best angle tried, by ternary
-                    # search over one step either side (else it jumps by whole steps)
-                    lo = max(best_a - step, -steps * step)
-                    hi = min(best_a + step, steps * step)
-                    for _ in range(10):
-                        a1 = lo + (hi - lo) / 3.0
-                        a2 = hi - (hi - lo) / 3.0
-                        m1 = solve_middle(sx, sy, sz, l1, l2, tx, ty, tz, px, py, pz, a1)
-                        m2 = solve_middle(sx, sy, sz, l1, l2, tx, ty, tz, px, py, pz, a2)
-                        c1 = _clearance(tgt_verts, tris, bounds_t, spheres_t, vnorm_t, nbr,
-                                        cap_r_t[arm_cap[e]], m1[0], m1[1], m1[2], m1[3],
-                                        m1[4], m1[5])
-                        c2 = _clearance(tgt_verts, tris, bounds_t, spheres_t, vnorm_t, nbr,
-                                        cap_r_t[arm_cap[e]], m2[0], m2[1], m2[2], m2[3],
-                                        m2[4], m2[5])
-                        if c1 < c2:
-                            lo = a1
-                        else:
-                            hi = a2
-                    am = 0.5 * (lo + hi)
-                    cm = solve_middle(sx, sy, sz, l1, l2, tx, ty, tz, px, py, pz, am)
-                    c = _clearance(tgt_verts, tris, bounds_t, spheres_t, vnorm_t, nbr,
-                                   cap_r_t[arm_cap[e]], cm[0], cm[1], cm[2], cm[3], cm[4],
-                                   cm[5])
-                    if c >= best:
-                        bm = cm
-                mx, my, mz, wx, wy, wz = bm
+                mx, my, mz, wx, wy, wz, c1, ang = swivel_relax(
+                    tgt_verts, tris, bounds_t, spheres_t, vnorm_t, nbr, cap_r_t[arm_cap[e]],
+                    sx, sy, sz, l1, l2, tx, ty, tz, px, py, pz, c0, need, steps, step)
+                if c1 < need and target_relax_on:
+                    mx, my, mz, wx, wy, wz, tx, ty, tz = target_relax(
+                        tgt_verts, tris, bounds_t, spheres_t, vnorm_t, nbr,
+                        cap_r_t[arm_cap[e]], sx, sy, sz, l1, l2, tx, ty, tz, px, py, pz,
+                        ang, need, (mx, my, mz, wx, wy, wz))
+                    targets[e, 0] = tx
+                    targets[e, 1] = ty
+                    targets[e, 2] = tz
         apply_limb(parents, rot, trans, G, P, ju, jl, je, mx, my, mz, wx, wy, wz, sub_end)
 
 

@@ -124,14 +124,15 @@ class PairTables:
         self.records["performer"] = make_record("performer", {
             "parents": a["src_parents"], "G": a["src_G"], "P": a["src_P"], "vj": a["src_vj"],
             "vl": a["src_vl"], "capj": a["src_capj"], "ident": a["src_ident"],
-            "cap_r": a["cap_r_s"], "eff_r": a["eff_r_s"], "effseg": a["effseg_s"],
-            "limbs": a["limbs_s"], "floor": self.src_floor})
+            "cap_r": a["cap_r_s"], "capoff": a["capoff_s"], "eff_r": a["eff_r_s"],
+            "effseg": a["effseg_s"], "limbs": a["limbs_s"], "floor": self.src_floor})
         self.records["avatar"] = make_record("avatar", {
             **{k: a[k] for k in ("parents", "rot", "trans", "G", "P", "mode", "src_index", "C",
                                  "rest_rot", "rest_trans", "root_params", "trans_src",
                                  "fcorr", "sub_end", "copyp", "targets", "fstate", "fbuf")},
             "src_hips": src_hips, "tgt_hips": tgt_hips, "vj": a["tgt_vj"], "vl": a["tgt_vl"],
-            "capj": a["tgt_capj"], "cap_r": a["cap_r_t"], "eff_r": a["eff_r_t"],
+            "capj": a["tgt_capj"], "cap_r": a["cap_r_t"], "capoff": a["capoff_t"],
+            "eff_r": a["eff_r_t"],
             "effseg": a["effseg_t"], "limbs": a["limbs_t"], "floor": self.tgt_floor,
             "verts": a["tgt_verts"], "frames": a["frames_t"], "bounds": a["bounds_t"],
             "spheres": a["spheres_t"], "vnorm": a["vnorm_t"], "seg_len": a["seg_len_t"]})
@@ -186,6 +187,27 @@ def _standing_gaps(ch: Character, limbs: NDArray[np.int32]) -> NDArray[np.float6
     return out
 
 
+def _capsules(ch: Character, body: BodyModel, settings: MethodSettings, side: str
+              ) -> dict[str, NDArray]:  # type: ignore[type-arg]
+    """The pair's capsule tables of one character (``side`` "s" performer, "t" avatar): the
+    body model's capsules, then one per hand from the wrist along the hand segment, with the
+    hand radius. ``capj`` (K, 2) axis joints (a hand's both the wrist), ``cap_r`` (K,) [m],
+    ``capoff`` (K, 4): the end's offset (unit direction in the start joint's frame, length
+    [m]; length 0: the end is the second joint), see :func:`~egonorm_core.geometry.capsule_ends`.
+    """
+    seg = _segments(body, settings)
+    hands = [ch.humanoid.index(n) for n in EFFECTORS[:2]]
+    j0 = np.concatenate([body.cap_j0, hands])
+    j1 = np.concatenate([body.cap_j1, hands])
+    off = np.zeros((j0.shape[0], 4))
+    off[-2:] = seg[:2]
+    side_key = "src" if side == "s" else "tgt"
+    return {f"{side_key}_capj": np.ascontiguousarray(np.stack([j0, j1], 1), dtype=np.int32),
+            f"cap_r_{side}": np.concatenate([body.cap_radius, [body.hand_radius] * 2]
+                                            ).astype(np.float64),
+            f"capoff_{side}": np.ascontiguousarray(off)}
+
+
 def _inverse_map(ch: Character) -> dict[int, str]:
     return {int(j): n for n, j in ch.humanoid.joints.items()}
 
@@ -210,7 +232,9 @@ def build_pair_tables(source: Character, target: Character, settings: MethodSett
     region_index = {n: i for i, n in enumerate(REGION_NAMES)}
     n_tri = bs.tris.shape[0]
     n_cap = bs.cap_j0.shape[0]
-    kmax = n_tri + n_cap + 1
+    # the pair's capsules: the body model's, then each hand's (wrist to fingertips, see
+    # _capsules), which the other hand relates to
+    kmax = n_tri + n_cap + 2
     comps: list[list[tuple[int, int, list[str]]]] = []
     for e, eff in enumerate(EFFECTORS):
         own = {region_index[r] for r in OWN_CHAIN[e]}
@@ -227,6 +251,8 @@ def build_pair_tables(source: Character, target: Character, settings: MethodSett
                 continue
             j0 = _lift(inv_s[int(bs.cap_j0[c])], common)
             lst.append((COMP_CAP, c, canonical_path(j0, eff, common)))
+        if e < 2 and settings.hand_contact:
+            lst.append((COMP_CAP, n_cap + 1 - e, canonical_path(EFFECTORS[1 - e], eff, common)))
         if e >= 2:
             lst.append((COMP_FLOOR, 0, canonical_path("hips", eff, common)))
         comps.append(lst)
@@ -267,14 +293,11 @@ def build_pair_tables(source: Character, target: Character, settings: MethodSett
     arrays: dict[str, NDArray] = {  # type: ignore[type-arg]
         "src_vj": bs.vert_joint.astype(np.int32), "src_vl": np.ascontiguousarray(bs.vert_local),
         "src_verts": np.zeros((bs.vert_joint.shape[0], 3)),
-        "src_capj": np.ascontiguousarray(np.stack([bs.cap_j0, bs.cap_j1], 1), dtype=np.int32),
+        **_capsules(source, bs, settings, "s"), **_capsules(target, bt, settings, "t"),
         "src_ident": quat.identity(source.skeleton.num_joints),
         "tgt_vj": bt.vert_joint.astype(np.int32), "tgt_vl": np.ascontiguousarray(bt.vert_local),
         "tgt_verts": np.zeros((bt.vert_joint.shape[0], 3)),
         "tris": np.ascontiguousarray(bs.tris, dtype=np.int32),
-        "tgt_capj": np.ascontiguousarray(np.stack([bt.cap_j0, bt.cap_j1], 1), dtype=np.int32),
-        "cap_r_s": np.ascontiguousarray(bs.cap_radius, dtype=np.float64),
-        "cap_r_t": np.ascontiguousarray(bt.cap_radius, dtype=np.float64),
         "fcorr": np.ascontiguousarray(fcorr),
         "limbs_s": limbs_s, "limbs_t": limbs_t,
         "eff_r_s": np.array([bs.hand_radius] * 2 + [bs.foot_radius] * 2),

@@ -8,7 +8,8 @@ a kernel's writes are visible in the arrays and the other way round), so a call 
 four arguments instead of eighty (~1 us each under load instead of ~12 us for them all).
 
 - :data:`PERFORMER`: the performer's skeleton, its posed buffers (``G``, ``P``) and body
-  tables (mesh vertex attachment, capsules, effector radii and segments, limbs, floor).
+  tables (mesh vertex attachment, capsules with their end offsets, effector radii and
+  segments, limbs, floor).
 - :data:`ENCODING`: what the encoder writes and the decoder reads (the performer's posed
   mesh and the per-component encoding); shared by every avatar of one performer.
 - :data:`AVATAR`: the avatar's skeleton, pose buffers, copy-pose tables, body tables and
@@ -60,8 +61,8 @@ structref.define_boxing(RecordType, Record)
 
 PERFORMER_FIELDS: tuple[tuple[str, Any], ...] = (
     ("parents", _I1), ("G", _F2), ("P", _F2), ("vj", _I1), ("vl", _F2), ("capj", _I2),
-    ("ident", _F2), ("cap_r", _F1), ("eff_r", _F1), ("effseg", _F2), ("limbs", _I2),
-    ("floor", types.float64))
+    ("ident", _F2), ("cap_r", _F1), ("capoff", _F2), ("eff_r", _F1), ("effseg", _F2),
+    ("limbs", _I2), ("floor", types.float64))
 ENCODING_FIELDS: tuple[tuple[str, Any], ...] = (
     ("verts", _F2), ("frames", _F2), ("bounds", _F1), ("spheres", _F2), ("vnorm", _F2),
     ("seg_len", _F1), ("ref", _F3), ("rloc", _F3), ("vloc", _F3), ("vlen", _F2),
@@ -72,7 +73,7 @@ AVATAR_FIELDS: tuple[tuple[str, Any], ...] = (
     ("src_index", _I1), ("C", _F2), ("rest_rot", _F2), ("rest_trans", _F2),
     ("src_hips", types.int64), ("tgt_hips", types.int64), ("root_params", _F1),
     ("trans_src", _I1), ("vj", _I1), ("vl", _F2), ("capj", _I2), ("cap_r", _F1),
-    ("eff_r", _F1), ("effseg", _F2), ("limbs", _I2), ("floor", types.float64),
+    ("capoff", _F2), ("eff_r", _F1), ("effseg", _F2), ("limbs", _I2), ("floor", types.float64),
     ("fcorr", _F2), ("sub_end", _I1), ("verts", _F2), ("frames", _F2), ("bounds", _F1),
     ("spheres", _F2), ("vnorm", _F2), ("seg_len", _F1), ("copyp", _F2), ("targets", _F2),
     ("fstate", _F2), ("fbuf", _F1))
@@ -93,7 +94,8 @@ PAIR = RecordType(list(PAIR_FIELDS))
 
 @njit
 def _new_performer(parents: Any, G: Any, P: Any, vj: Any, vl: Any, capj: Any, ident: Any,
-                   cap_r: Any, eff_r: Any, effseg: Any, limbs: Any, floor: Any) -> Any:
+                   cap_r: Any, capoff: Any, eff_r: Any, effseg: Any, limbs: Any,
+                   floor: Any) -> Any:
     r: Any = _new(PERFORMER)
     r.parents = parents
     r.G = G
@@ -103,6 +105,7 @@ def _new_performer(parents: Any, G: Any, P: Any, vj: Any, vl: Any, capj: Any, id
     r.capj = capj
     r.ident = ident
     r.cap_r = cap_r
+    r.capoff = capoff
     r.eff_r = eff_r
     r.effseg = effseg
     r.limbs = limbs
@@ -139,7 +142,8 @@ def _new_encoding(verts: Any, frames: Any, bounds: Any, spheres: Any, vnorm: Any
 def _new_avatar(parents: Any, rot: Any, trans: Any, G: Any, P: Any, mode: Any, src_index: Any,
                 C: Any, rest_rot: Any, rest_trans: Any, src_hips: Any, tgt_hips: Any,
                 root_params: Any, trans_src: Any, vj: Any, vl: Any, capj: Any, cap_r: Any,
-                eff_r: Any, effseg: Any, limbs: Any, floor: Any, fcorr: Any, sub_end: Any,
+                capoff: Any, eff_r: Any, effseg: Any, limbs: Any, floor: Any, fcorr: Any,
+                sub_end: Any,
                 verts: Any, frames: Any, bounds: Any, spheres: Any, vnorm: Any, seg_len: Any,
                 copyp: Any, targets: Any, fstate: Any, fbuf: Any) -> Any:
     r: Any = _new(AVATAR)
@@ -161,6 +165,7 @@ def _new_avatar(parents: Any, rot: Any, trans: Any, G: Any, P: Any, mode: Any, s
     r.vl = vl
     r.capj = capj
     r.cap_r = cap_r
+    r.capoff = capoff
     r.eff_r = eff_r
     r.effseg = effseg
     r.limbs = limbs

@@ -116,8 +116,12 @@ def _evaluate(perf, avatar_name: str, method: str, rot, trans, checks):
     pose = Retargeter(perf, tgt, method).step(rot, trans)
     G, P = pose.world_rotations, pose.world_positions
     verts = B.body_world(tgt.body, G, P)
-    gaps = [region_distance(tgt, verts, P, P[tgt.humanoid.index(h)], reg)
+    # the contact is made by the hand (its capsule, wrist to tip), as in the evaluation's
+    # metric: the gap of its closest sample is at most the bar; and the wrist is not sunk
+    gaps = [min(region_distance(tgt, verts, P, x, reg) for x in _hand_samples(tgt, G, P, h))
             - tgt.body.hand_radius for h, reg in checks]
+    wrist_gaps = [region_distance(tgt, verts, P, P[tgt.humanoid.index(h)], reg)
+                  - tgt.body.hand_radius for h, reg in checks]
     # the whole hand (its capsule), not only the wrist, stays out of a mesh region; a hand
     # on a forearm keeps the copy's world orientation while that forearm is re-solved, so
     # its fingers may dip into a thicker or longer forearm (docs/method.md, known limits)
@@ -126,8 +130,8 @@ def _evaluate(perf, avatar_name: str, method: str, rot, trans, checks):
                  for h, reg in checks if reg in (B.HEAD, B.CHEST, B.BELLY, B.PELVIS)]
     depth = max(penetration(tgt, verts, P, h) for h, _ in checks)
     bar = 0.015 * tgt.body.height / perf.body.height
-    ok = all(abs(g) <= bar for g in gaps) and depth <= 0.005 and \
-        all(g >= -bar for g in hand_gaps)
+    ok = all(g <= bar for g in gaps) and all(g >= -bar for g in wrist_gaps) and \
+        depth <= 0.005 and all(g >= -bar for g in hand_gaps)
     return ok, gaps, depth
 
 

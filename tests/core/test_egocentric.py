@@ -58,7 +58,7 @@ def test_eq1_identity_and_tau_positive_on_real_frames(thinker) -> None:
             for k, path in enumerate(_paths(a, e)):
                 x = np.array(eg.reference_point(
                     G, P, ident, src_verts, a["tris"], a["src_capj"][:, 0].copy(),
-                    a["src_capj"][:, 1].copy(), a["cap_r_s"], rt.tables.src_floor,
+                    a["src_capj"][:, 1].copy(), a["cap_r_s"], a["capoff_s"], rt.tables.src_floor,
                     a["ctype"][e, k], a["cidx"][e, k], a["ref"][e, k], a["rloc"][e, k], *pe))
                 v = pe - x
                 segs = np.diff(P[path], axis=0)
@@ -84,18 +84,18 @@ def test_kernels_equal_numpy_reference(thinker, target: str) -> None:
         rt._step_copy(motion.rotations[f], motion.translations[f])
         Gt, Pt = rt.pose.world_rotations.copy(), rt.pose.world_positions.copy()
         tgt_verts = B.body_world(tgt.body, Gt, Pt)
-        caps_s = np.stack([perf.body.cap_j0, perf.body.cap_j1], 1)
-        caps_t = np.stack([tgt.body.cap_j0, tgt.body.cap_j1], 1)
+        # the pair's capsules: the body model's and the two hands'
+        caps_s, caps_t = a["src_capj"], a["tgt_capj"]
         for e in range(4):
             comps = np.stack([a["ctype"][e, : a["ncomp"][e]], a["cidx"][e, : a["ncomp"][e]]], 1)
             paths = _paths(a, e)
             eff_r = a["eff_r_s"][e]
-            ref = encode_ref(e, G, P, src_verts, perf.body.tris, caps_s, perf.body.cap_radius,
+            ref = encode_ref(e, G, P, src_verts, perf.body.tris, caps_s, a["cap_r_s"],
                              perf.body.floor_height, int(a["limbs_s"][e, 2]), eff_r, comps,
                              paths, settings.importance_power, settings.proximity_eps,
                              settings.orientation_floor, settings.tau_floor,
                              settings.surface_gap, a["params"][eg.P_FLOOR_GAP_S + e],
-                             a["effseg_s"][e])
+                             a["effseg_s"][e], a["capoff_s"])
             n = a["ncomp"][e]
             for name in ("ref", "vloc", "vlen", "tau", "lam"):
                 got = a[name][e, :n]
@@ -110,11 +110,11 @@ def test_kernels_equal_numpy_reference(thinker, target: str) -> None:
             inv = {int(j): nm for nm, j in perf.humanoid.joints.items()}
             paths_t = [[tgt.humanoid.index(inv[j]) for j in p] for p in paths]
             want = decode_ref(ref, Gt, Pt, a["fcorr"], tgt_verts, tgt.body.tris, caps_t,
-                              tgt.body.cap_radius, tgt.body.floor_height,
+                              a["cap_r_t"], tgt.body.floor_height,
                               int(a["limbs_t"][e, 2]), comps, paths_t, True,
                               settings.tau_floor, a["eff_r_t"][e],
                               a["params"][eg.P_FLOOR_GAP_T + e], a["effseg_t"][e],
-                              a["effseg_s"][e, 3])
+                              a["effseg_s"][e, 3], a["capoff_t"])
             frames_t = np.empty((tgt.body.tris.shape[0], 9))
             geo.triangle_frames_into(tgt_verts, tgt.body.tris.astype(np.int32), frames_t)
             seg_vec = np.empty_like(a["seg_vec"])
@@ -123,7 +123,7 @@ def test_kernels_equal_numpy_reference(thinker, target: str) -> None:
             got = eg.decode_effector(e, Gt, Pt, a["fcorr"], tgt_verts,
                                      tgt.body.tris.astype(np.int32), frames_t,
                                      a["tgt_capj"][:, 0].copy(), a["tgt_capj"][:, 1].copy(),
-                                     a["cap_r_t"], tgt.body.floor_height,
+                                     a["cap_r_t"], a["capoff_t"], tgt.body.floor_height,
                                      a["limbs_t"][:, 2].copy(), a["ncomp"], a["ctype"],
                                      a["cidx"], a["plen"], a["pseg"], seg_len, a["ref"],
                                      a["rloc"], a["vloc"], a["vlen"], a["coef"], a["tau"],

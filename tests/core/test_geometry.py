@@ -47,3 +47,47 @@ def test_closest_point_matches_reference() -> None:
         got = np.array(geo.closest_on_triangle(*p, *a, *b, *c))
         want = closest_on_triangle_ref(p, a, b, c)
         assert np.allclose(got @ np.array([a, b, c]), want @ np.array([a, b, c]), atol=1e-9)
+
+
+def _pair_cost_grid(w, u, a, b, kappa, n=401):
+    """Brute force over an n x n grid of (s, t): the minimiser's s and the cost."""
+    s = np.linspace(0.0, 1.0, n)[:, None, None]
+    t = np.linspace(0.0, 1.0, n)[None, :, None]
+    d = (w - a) + s * u - t * (b - a)
+    c = (d ** 2).sum(-1) + kappa ** 2 * ((u @ u) * (s[..., 0] - 0.5) ** 2
+                                         + ((b - a) @ (b - a)) * (t[..., 0] - 0.5) ** 2)
+    i, j = np.unravel_index(np.argmin(c), c.shape)
+    return float(s[i, 0, 0]), float(c[i, j])
+
+
+def test_segment_pair_param_is_the_regularised_closest_pair() -> None:
+    """Random segment pairs: the kernel's s minimises the regularised cost (brute force on a
+    grid agrees to the grid's spacing in cost), the numpy reference gives the same s."""
+    from egonorm_core.egocentric_ref import pair_param_ref
+    rng = np.random.default_rng(4)
+    for _ in range(200):
+        w, u, a, b = (rng.normal(size=3) * 0.1 for _ in range(4))
+        s = geo.segment_pair_param(*w, *u, *a, *b, 0.1)
+        assert s == pytest.approx(pair_param_ref(w, u, a, b, 0.1), abs=1e-9)
+        s_grid, c_grid = _pair_cost_grid(w, u, a, b, 0.1)
+        e = b - a
+        # the kernel's s with its best t is at least as good as the grid's best
+        ts = np.linspace(0.0, 1.0, 2001)
+        d = (w - a) + s * u - ts[:, None] * e
+        c = ((d ** 2).sum(-1) + 0.01 * ((u @ u) * (s - 0.5) ** 2 + (e @ e) * (ts - 0.5) ** 2)).min()
+        assert c <= c_grid + 1e-9
+
+
+def test_segment_pair_param_is_continuous_through_parallel() -> None:
+    """A 9 cm hand turning through parallel to another hand 3 cm away: the related point
+    moves continuously (no end-to-end jump), and at parallel it is the overlap's middle."""
+    prev = None
+    for ang in np.linspace(-0.3, 0.3, 601):
+        u = 0.09 * np.array([np.cos(ang), np.sin(ang), 0.0])
+        w = np.array([0.0, 0.0, 0.03])
+        s = geo.segment_pair_param(*w, *u, 0.0, 0.0, 0.0, 0.09, 0.0, 0.0, 0.1)
+        if prev is not None:
+            assert abs(s - prev) < 0.02
+        prev = s
+    s = geo.segment_pair_param(0.0, 0.0, 0.03, 0.09, 0.0, 0.0, 0.0, 0.0, 0.0, 0.09, 0.0, 0.0, 0.1)
+    assert s == pytest.approx(0.5, abs=1e-9)

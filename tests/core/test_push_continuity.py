@@ -27,7 +27,7 @@ def _push_through_capsule(xs: np.ndarray, soft: float) -> np.ndarray:
         px, _, _ = _push_out(0, float(x), 0.5, 0.0, HAND_R, 1, G, np.zeros((4, 4)),
                              np.zeros((4, 1, 2)), P, np.zeros((0, 3)),
                              np.zeros((0, 3), dtype=np.int32), j0, j1, np.array([CAP_R]),
-                             -10.0, ncomp, ctype, cidx, np.zeros(6), np.zeros((0, 4)),
+                             np.zeros((1, 4)), -10.0, ncomp, ctype, cidx, np.zeros(6), np.zeros((0, 4)),
                              np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int32),
                              np.zeros((4, 1)), np.full(4, 1e300), np.zeros(4), 0.05, 1.0,
                              True, soft, False)
