@@ -46,13 +46,14 @@ P_PUSH_SOFT = 14
 P_SEGMENT_RELAX = 15
 P_TARGET_RELAX = 16
 P_SIGNED_CAPS = 17
+P_PER_PART = 18
 #: appended by the pair tables: avatar / performer height, 1 / performer height [1/m]
-P_HRATIO = 18
-P_INV_HEIGHT = 19
+P_HRATIO = 19
+P_INV_HEIGHT = 20
 #: 4 values each: per effector, the gap of its surface to the floor in the calibration
 #: pose (0 for hands) of the performer and of the avatar [m]
-P_FLOOR_GAP_S = 20
-P_FLOOR_GAP_T = 24
+P_FLOOR_GAP_S = 21
+P_FLOOR_GAP_T = 25
 
 _TINY = 1e-12
 CONTACT_EPS = 1e-9

@@ -66,6 +66,10 @@ class MethodSettings:
             capsule's outward radial with a signed length (negative inside), so that it
             changes continuously as the point passes through the capsule's surface;
             off: along +-v with its length (the paper's v = p - x).
+        per_part_clearance: the penetration relaxation keeps the performer's clearance to
+            each part (up to ``clearance_keep``) instead of capping every part's at the
+            performer's smallest gap to anything, so a hand near one part is not let onto
+            another it was clear of.
         hand_contact: each hand relates to the other hand's capsule (wrist to fingertips)
             as a component of its own, so that hands together stay together; off: the
             other hand is reached only through the other forearm's capsule.
@@ -96,6 +100,7 @@ class MethodSettings:
     target_relax: bool = True
     hand_contact: bool = True
     signed_capsules: bool = True
+    per_part_clearance: bool = True
     filter_min_cutoff: float = 0.0
     filter_beta: float = 0.5
     filter_d_cutoff: float = 1.0
@@ -123,7 +128,8 @@ class MethodSettings:
                          float(self.sweep), float(self.swivel_steps), self.swivel_step_rad,
                          float(self.surface_gap), self.clearance_keep, self.far_start,
                          self.far_end, self.push_soft, float(self.segment_relax),
-                         float(self.target_relax), float(self.signed_capsules)])
+                         float(self.target_relax), float(self.signed_capsules),
+                         float(self.per_part_clearance)])
 
     def as_dict(self) -> dict[str, Any]:
         """Plain dict (for reports)."""

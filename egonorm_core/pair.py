@@ -29,6 +29,7 @@ from .egocentric import (
     P_FLOOR_GAP_T,
     P_HRATIO,
     P_INV_HEIGHT,
+    P_PER_PART,
     P_PUSH_SOFT,
     P_SEGMENT_RELAX,
     P_TARGET_RELAX,
@@ -83,7 +84,7 @@ def _push_out(e: int, px: float, py: float, pz: float, r_e: float, je: int,
               spheres: NDArray[np.float64], vnormals: NDArray[np.float64],
               nbr: NDArray[np.int32], sgap: NDArray[np.float64], mgap: NDArray[np.float64],
               egap: NDArray[np.float64], keep: float, hratio: float, relative: bool,
-              soft: float, seg_relax: bool) -> tuple[float, float, float]:
+              soft: float, seg_relax: bool, per_part: bool) -> tuple[float, float, float]:
     """Move p out of what the avatar's body (mesh, off-chain capsules, floor) intrudes on
     beyond the performer's own gap to the same part; 3 passes.
 
@@ -92,7 +93,8 @@ def _push_out(e: int, px: float, py: float, pz: float, r_e: float, je: int,
     to the mesh), capped for the body by the performer's smallest gap to anything
     (``egap``, ``mgap``) clamped to [0, ``keep``] (a target is pushed out by at most the
     performer's clearance, and never further than ``keep`` [m]), capped at 0 for the floor,
-    and scaled by ``hratio`` (avatar / performer height):
+    and scaled by ``hratio`` (avatar / performer height); with ``per_part`` the cap is
+    ``keep`` alone, so each part keeps the performer's clearance to that part:
     where the performer is 1 cm inside its own thigh, the avatar may be 1 cm x hratio inside
     its own, so the performer's own skeleton is reproduced exactly. With ``seg_relax``
     (the encoding's ``sgap`` then refers to the same point) the point kept out of a
@@ -104,7 +106,9 @@ def _push_out(e: int, px: float, py: float, pz: float, r_e: float, je: int,
     than allowed moves out by :func:`_soft_push` (``delta``, ``soft``) along the same
     direction, so the relaxation sets in smoothly (``soft`` = 0: onto the allowed gap).
     """
-    g_keep = min(max(min(egap[e], mgap[e]), 0.0), keep)
+    # the cap of the allowed gaps: with ``per_part`` each part's own gap up to ``keep``,
+    # else the performer's smallest gap to anything
+    g_keep = keep if per_part else min(max(min(egap[e], mgap[e]), 0.0), keep)
     sx_, sy_, sz_ = qrot_s(G[je, 0], G[je, 1], G[je, 2], G[je, 3],
                            effseg[e, 0], effseg[e, 1], effseg[e, 2])
     for _ in range(3):
@@ -317,7 +321,8 @@ def solve_frame(perf: Any, enc: Any, av: Any, pr: Any, do_encode: bool) -> None:
                                        tgt_capj[:, 0], tgt_capj[:, 1], cap_r_t, capoff_t,
                                        tgt_floor, ncomp, ctype, cidx, bounds_t, spheres_t, vnorm_t,
                                        nbr, sgap, mgap, egap, keep, hratio,
-                                       flag != FLAG_MKM, params[P_PUSH_SOFT], seg_relax)
+                                       flag != FLAG_MKM, params[P_PUSH_SOFT], seg_relax,
+                                       params[P_PER_PART] > 0.5)
                 dx, dy, dz = tx - sx, ty - sy, tz - sz
                 dn = np.sqrt(dx * dx + dy * dy + dz * dz)
                 if dn <= reach:
