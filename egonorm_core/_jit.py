@@ -8,6 +8,10 @@ tests check that no NaN leaves a kernel. ``fastmath`` stays off: it was not meas
 (it lets the compiler assume no NaN/inf, which would defeat the guards).
 
 Set ``NUMBA_DISABLE_JIT=1`` to run every kernel as plain Python (for coverage/debugging).
+
+:func:`compiled_entry` gives the compiled entry point of a kernel for one argument signature:
+calling it skips the dispatcher's per-call type resolution of every argument (for the
+per-frame kernel's four records ~2 us per call, a structref's type being resolved in Python).
 """
 
 from __future__ import annotations
@@ -21,6 +25,21 @@ F = TypeVar("F", bound=Callable[..., Any])
 
 JIT_OPTIONS: dict[str, Any] = {"cache": True, "nogil": True, "error_model": "numpy",
                                "fastmath": False}
+
+
+def compiled_entry(kernel: Any, args: tuple[Any, ...]) -> Callable[..., Any] | None:
+    """The compiled entry point of the jitted ``kernel`` for the types of ``args`` (it must
+    have been called with such arguments), or None (not compiled for them, or the JIT off).
+
+    The entry point unboxes its arguments as the signature says without checking their
+    types: call it only with arguments of exactly those types (same dtypes, dimensions,
+    layouts and record types), else call ``kernel``.
+    """
+    overloads = getattr(kernel, "overloads", None)
+    if overloads is None:
+        return None
+    cres = overloads.get(tuple(numba.typeof(a) for a in args))
+    return None if cres is None else cres.entry_point  # type: ignore[no-any-return]
 
 
 def njit(fn: F) -> F:

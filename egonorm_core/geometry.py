@@ -261,3 +261,69 @@ def box_distance(b: NDArray[np.float64], px: float, py: float, pz: float) -> flo
     dy = max(b[1] - py, 0.0, py - b[4])
     dz = max(b[2] - pz, 0.0, pz - b[5])
     return math.sqrt(dx * dx + dy * dy + dz * dz)
+
+
+@njit
+def mesh_tables_into(verts: NDArray[np.float64], tris: NDArray[np.int32],
+                     bounds: NDArray[np.float64], spheres: NDArray[np.float64],
+                     vnormals: NDArray[np.float64], frames: NDArray[np.float64]) -> None:
+    """The per-frame tables of a posed mesh in one pass over its triangles: ``bounds`` (6,)
+    (:func:`bounds_into`), ``spheres`` (T, 4) (:func:`triangle_spheres_into`), ``vnormals``
+    (V, 3) (:func:`vertex_normals_into`) and ``frames`` (T, 9)
+    (:func:`triangle_frames_into`); the same values as those functions, each triangle's
+    cross product computed once."""
+    bounds_into(verts, bounds)
+    for i in range(vnormals.shape[0]):
+        vnormals[i, 0] = 0.0
+        vnormals[i, 1] = 0.0
+        vnormals[i, 2] = 0.0
+    for t in range(tris.shape[0]):
+        a, b, c = tris[t, 0], tris[t, 1], tris[t, 2]
+        e1x, e1y, e1z, nx, ny, nz = triangle_cross(verts, tris, t)
+        for v in (a, b, c):
+            vnormals[v, 0] += nx
+            vnormals[v, 1] += ny
+            vnormals[v, 2] += nz
+        # the frame (as triangle_frame)
+        nn = math.sqrt(nx * nx + ny * ny + nz * nz)
+        ne = math.sqrt(e1x * e1x + e1y * e1y + e1z * e1z)
+        if nn < _TINY or ne < _TINY:
+            for i in range(9):
+                frames[t, i] = 0.0
+            frames[t, 0] = 1.0
+            frames[t, 4] = 1.0
+            frames[t, 8] = 1.0
+        else:
+            nx /= nn
+            ny /= nn
+            nz /= nn
+            e1x /= ne
+            e1y /= ne
+            e1z /= ne
+            frames[t, 0] = e1x
+            frames[t, 1] = e1y
+            frames[t, 2] = e1z
+            frames[t, 3] = ny * e1z - nz * e1y
+            frames[t, 4] = nz * e1x - nx * e1z
+            frames[t, 5] = nx * e1y - ny * e1x
+            frames[t, 6] = nx
+            frames[t, 7] = ny
+            frames[t, 8] = nz
+        # the bounding sphere (as triangle_spheres_into)
+        cx = (verts[a, 0] + verts[b, 0] + verts[c, 0]) / 3.0
+        cy = (verts[a, 1] + verts[b, 1] + verts[c, 1]) / 3.0
+        cz = (verts[a, 2] + verts[b, 2] + verts[c, 2]) / 3.0
+        r2 = 0.0
+        for v in (a, b, c):
+            d2 = (verts[v, 0] - cx) ** 2 + (verts[v, 1] - cy) ** 2 + (verts[v, 2] - cz) ** 2
+            r2 = max(r2, d2)
+        spheres[t, 0] = cx
+        spheres[t, 1] = cy
+        spheres[t, 2] = cz
+        spheres[t, 3] = math.sqrt(r2)
+    for i in range(vnormals.shape[0]):
+        n = math.sqrt(vnormals[i, 0] ** 2 + vnormals[i, 1] ** 2 + vnormals[i, 2] ** 2)
+        if n > _TINY:
+            vnormals[i, 0] /= n
+            vnormals[i, 1] /= n
+            vnormals[i, 2] /= n

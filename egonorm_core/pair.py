@@ -38,13 +38,11 @@ from .egocentric import (
 from .filters import one_euro_into
 from .fk import fk_into
 from .geometry import (
-    bounds_into,
     box_distance,
     mesh_signed_distance,
+    mesh_tables_into,
     triangle_frame,
     triangle_frames_into,
-    triangle_spheres_into,
-    vertex_normals_into,
 )
 from .ik import apply_limb, limb_plane, solve_middle
 from .methods import FLAG_MKM, FLAG_RD
@@ -175,16 +173,13 @@ def _mesh_gaps(P: NDArray[np.float64], verts: NDArray[np.float64], tris: NDArray
                vnormals: NDArray[np.float64], nbr: NDArray[np.int32],
                out: NDArray[np.float64]) -> None:
     """The performer's signed gap (4,) [m] of each effector's surface to its mesh (posed
-    ``verts``); also fills the mesh's ``bounds``, ``spheres`` and ``vnormals``. Only gaps
+    ``verts``, its ``bounds``, ``spheres`` and ``vnormals`` current). Only gaps
     below ``keep`` matter to the relaxation; beyond the mesh's bounds by more than the
     effector radius + ``keep`` the gap is reported as 1e300."""
     if tris.shape[0] == 0:
         for e in range(4):
             out[e] = 1e300
         return
-    bounds_into(verts, bounds)
-    triangle_spheres_into(verts, tris, spheres)
-    vertex_normals_into(verts, tris, vnormals)
     for e in range(4):
         j = eff[e]
         x, y, z = P[j, 0], P[j, 1], P[j, 2]
@@ -260,22 +255,23 @@ def solve_frame(perf: Any, enc: Any, av: Any, pr: Any, do_encode: bool) -> None:
     inv_hs = params[P_INV_HEIGHT]
     if flag != FLAG_MKM and do_encode:
         place_vertices_into(src_vj, src_vl, src_G, src_P, src_verts)
-        triangle_frames_into(src_verts, tris, frames_s)
+        if relax or swivel_relax:
+            # the relaxations also read the performer mesh's culling tables
+            mesh_tables_into(src_verts, tris, bounds_s, spheres_s, vnorm_s, frames_s)
+        else:
+            triangle_frames_into(src_verts, tris, frames_s)
         segments_into(src_P, seg_s, seg_vec, seg_len_s, seg_inv)
         encode_into(src_G, src_P, src_ident, src_verts, tris, frames_s, src_capj[:, 0],
                     src_capj[:, 1], cap_r_s, src_floor, limbs_s[:, 2], eff_r_s, ncomp, ctype,
                     cidx, plen, pseg, seg_vec, seg_len_s, seg_inv, params, ref, rloc, vloc,
                     vlen, coef, tau, lam, egap, sgap, effseg_s, hseg)
         if relax or swivel_relax:
-            # only the relaxations read the performer's mesh gaps and culling tables
+            # only the relaxations read the performer's mesh gaps
             _mesh_gaps(src_P, src_verts, tris, limbs_s[:, 2], eff_r_s, keep, bounds_s,
                        spheres_s, vnorm_s, nbr, mgap)
     place_vertices_into(tgt_vj, tgt_vl, G, P, tgt_verts)
-    bounds_into(tgt_verts, bounds_t)
-    triangle_spheres_into(tgt_verts, tris, spheres_t)
-    vertex_normals_into(tgt_verts, tris, vnorm_t)
+    mesh_tables_into(tgt_verts, tris, bounds_t, spheres_t, vnorm_t, frames_t)
     if flag != FLAG_MKM:
-        triangle_frames_into(tgt_verts, tris, frames_t)
         # segment lengths of the avatar: IK below only moves rigid limb bones
         segments_into(P, seg_t, seg_vec, seg_len_t, seg_inv)
     for e in range(4):

@@ -16,6 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import quat
+from ._jit import compiled_entry
 from .body import REGION_NAMES, BodyModel
 from .character import Character
 from .egocentric import COMP_CAP, COMP_FLOOR, COMP_TRI
@@ -100,6 +101,8 @@ class PairTables:
     common: tuple[str, ...]
     encode: bool = True
     records: dict[str, Any] = field(default_factory=dict)
+    #: ego_step's compiled entry point for C-contiguous float64 frames (set by step)
+    _entry: Any = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         a = self.arrays
@@ -161,13 +164,29 @@ class PairTables:
             self.arrays[name] = leader.arrays[name]
         self.records["encoding"] = leader.records["encoding"]
         self.encode = False
+        self._entry = None
 
     def step(self, rotations: NDArray[np.float64], translations: NDArray[np.float64]) -> None:
         """Run :func:`egonorm_core.pair.ego_step` on one performer frame (local rotations
-        (Js, 4), translations (Js, 3) [m]); the result is in the bound avatar buffers."""
+        (Js, 4), translations (Js, 3) [m]); the result is in the bound avatar buffers.
+
+        C-contiguous float64 frames go straight to the kernel's compiled entry point (the
+        records' types never change); anything else through the dispatcher."""
         r = self.records
-        ego_step(rotations, translations, r["performer"], r["encoding"], r["avatar"],
-                 r["pair"], self.encode)
+        args = (rotations, translations, r["performer"], r["encoding"], r["avatar"],
+                r["pair"], self.encode)
+        if self._entry is not None and _plain_frame(rotations) and _plain_frame(translations):
+            self._entry(*args)
+            return
+        ego_step(*args)
+        if _plain_frame(rotations) and _plain_frame(translations):
+            self._entry = compiled_entry(ego_step, args)
+
+
+def _plain_frame(a: Any) -> bool:
+    """A C-contiguous 2-d float64 numpy array (the type the entry point is compiled for)."""
+    return (type(a) is np.ndarray and a.dtype == np.float64 and a.ndim == 2
+            and a.flags.c_contiguous)
 
 
 def _segments(body: BodyModel, settings: MethodSettings) -> NDArray[np.float64]:

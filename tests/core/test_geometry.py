@@ -47,3 +47,39 @@ def test_closest_point_matches_reference() -> None:
         got = np.array(geo.closest_on_triangle(*p, *a, *b, *c))
         want = closest_on_triangle_ref(p, a, b, c)
         assert np.allclose(got @ np.array([a, b, c]), want @ np.array([a, b, c]), atol=1e-9)
+
+
+@pytest.mark.parametrize("name", ["child", "ogre"])
+def test_mesh_tables_equal_the_separate_kernels_and_numpy(name: str) -> None:
+    ch = load_character(name)
+    G, P = ch.rest_world()
+    rng = np.random.default_rng(3)
+    verts = B.body_world(ch.body, G, P) + rng.normal(0.0, 0.01, size=(ch.body.tris.max() + 1, 3))
+    tris = ch.body.tris.astype(np.int32)
+    verts[tris[0, 1]] = verts[tris[0, 0]]  # one degenerate triangle: the identity frame
+    nt, nv = len(tris), len(verts)
+    got = (np.empty(6), np.empty((nt, 4)), np.empty((nv, 3)), np.empty((nt, 9)))
+    geo.mesh_tables_into(verts, tris, *got)
+    want = (np.empty(6), np.empty((nt, 4)), np.empty((nv, 3)), np.empty((nt, 9)))
+    geo.bounds_into(verts, want[0])
+    geo.triangle_spheres_into(verts, tris, want[1])
+    geo.vertex_normals_into(verts, tris, want[2])
+    geo.triangle_frames_into(verts, tris, want[3])
+    for g, w in zip(got, want, strict=True):
+        assert np.array_equal(g, w)  # the same values, bit for bit
+    # and what they mean, from numpy
+    a, b, c = verts[tris[:, 0]], verts[tris[:, 1]], verts[tris[:, 2]]
+    cross = np.cross(b - a, c - a)
+    assert np.allclose(got[0], np.r_[verts.min(0), verts.max(0)], atol=0)
+    cen = (a + b + c) / 3.0
+    rad = np.max([np.linalg.norm(x - cen, axis=1) for x in (a, b, c)], axis=0)
+    assert np.allclose(got[1], np.c_[cen, rad], atol=1e-12)
+    acc = np.zeros_like(verts)
+    for k in range(3):
+        np.add.at(acc, tris[:, k], cross)
+    assert np.allclose(got[2], acc / np.linalg.norm(acc, axis=1, keepdims=True), atol=1e-12)
+    ok = np.linalg.norm(cross, axis=1) > 1e-12
+    n = cross[ok] / np.linalg.norm(cross[ok], axis=1, keepdims=True)
+    e1 = (b - a)[ok] / np.linalg.norm((b - a)[ok], axis=1, keepdims=True)
+    assert np.allclose(got[3][ok], np.c_[e1, np.cross(n, e1), n], atol=1e-12)
+    assert np.array_equal(got[3][0], np.eye(3).ravel())
