@@ -367,7 +367,8 @@ def decode_effector(e: int, G: NDArray[np.float64], P: NDArray[np.float64],
                     coef: NDArray[np.float64], tau: NDArray[np.float64],
                     lam: NDArray[np.float64], normalized: bool, tfloor: float,
                     radd: float, fadd: float, effseg: NDArray[np.float64],
-                    hseg: NDArray[np.float64], src_len: float) -> tuple[float, float, float]:
+                    hseg: NDArray[np.float64], src_len: float,
+                    part: NDArray[np.float64]) -> tuple[float, float, float]:
     """Target position of effector ``e`` on the avatar (METHOD.md §3, Eq. 4).
 
     ``G``/``P``/``verts``/``tri_frames`` describe the avatar's current pose, ``seg_len`` its
@@ -384,6 +385,13 @@ def decode_effector(e: int, G: NDArray[np.float64], P: NDArray[np.float64],
     the current pose, ``src_len`` the performer's segment length): the offset is scaled
     like the vector it is part of, so turning the hand about the wrist moves the decoded
     point and the offset alike and leaves the joint where it was.
+    ``part`` (4, 4) holds per effector the mesh triangles' share of the sum, which depends
+    on the pose only through ``verts``, ``tri_frames`` and ``seg_len`` (set once per frame:
+    the IK moves limbs, not the head and torso): sum lam_k (x'_k + v'_k) and sum lam_k *
+    offset_k over the triangles. A row whose last entry is NaN is computed and stored; a
+    stored row is used as it is (a second decode of the effector in the same frame, the
+    sweep, then only visits the capsules and the floor). Set ``part[:, 3]`` to NaN whenever
+    the mesh changes.
     Returns p*_e = sum_k lam_k (x'_k + v'_k) [m].
     """
     je = eff[e]
@@ -392,9 +400,17 @@ def decode_effector(e: int, G: NDArray[np.float64], P: NDArray[np.float64],
     dx, dy, dz = qrot_s(G[je, 0], G[je, 1], G[je, 2], G[je, 3],
                         effseg[e, 0], effseg[e, 1], effseg[e, 2])
     ox, oy, oz = 0.0, 0.0, 0.0
+    # the triangles' share: sum lam (x' + v') in t*, sum lam * offset length in tso
+    known = part[e, 3] == part[e, 3]
+    if known:
+        tx, ty, tz, tso = part[e, 0], part[e, 1], part[e, 2], part[e, 3]
+    else:
+        tx, ty, tz, tso = 0.0, 0.0, 0.0, 0.0
     # written without array views or helper calls in the loop: this is the hottest loop
     for k in range(ncomp[e]):
         typ = ctype[e, k]
+        if known and typ == COMP_TRI:
+            continue
         idx = cidx[e, k]
         hx, hy, hz = vloc[e, k, 0], vloc[e, k, 1], vloc[e, k, 2]
         sl_k = hseg[e, k, 0] * seg_l
@@ -433,12 +449,23 @@ def decode_effector(e: int, G: NDArray[np.float64], P: NDArray[np.float64],
         add = radd + fadd if typ == COMP_FLOOR else radd
         ln = add + tp * vlen[e, k] if (hx != 0.0 or hy != 0.0 or hz != 0.0) else 0.0
         so = hseg[e, k, 0] * src_len * tp / tau[e, k]
+        if typ == COMP_TRI:
+            tx += lk * (xx + ln * wx)
+            ty += lk * (xy + ln * wy)
+            tz += lk * (xz + ln * wz)
+            tso += lk * so
+            continue
         if typ == COMP_FLOOR:
             xx += so * dx
             xz += so * dz
         ox += lk * (xx + ln * wx - so * dx)
         oy += lk * (xy + ln * wy - so * dy)
         oz += lk * (xz + ln * wz - so * dz)
-    return ox, oy, oz
+    if not known:
+        part[e, 0] = tx
+        part[e, 1] = ty
+        part[e, 2] = tz
+        part[e, 3] = tso
+    return ox + tx - tso * dx, oy + ty - tso * dy, oz + tz - tso * dz
 
 

@@ -236,7 +236,7 @@ def solve_frame(perf: Any, enc: Any, av: Any, pr: Any, do_encode: bool) -> None:
     eff_r_t, effseg_t, limbs_t, tgt_floor = av.eff_r, av.effseg, av.limbs, av.floor
     fcorr, sub_end, tgt_verts, frames_t = av.fcorr, av.sub_end, av.verts, av.frames
     bounds_t, spheres_t, vnorm_t, seg_len_t = av.bounds, av.spheres, av.vnorm, av.seg_len
-    copyp, targets, fstate, fbuf = av.copyp, av.targets, av.fstate, av.fbuf
+    copyp, targets, fstate, fbuf, dpart = av.copyp, av.targets, av.fstate, av.fbuf, av.dpart
     ncomp, ctype, cidx, plen, pseg = pr.ncomp, pr.ctype, pr.cidx, pr.plen, pr.pseg
     seg_s, seg_t, seg_vec, seg_inv = pr.seg_s, pr.seg_t, pr.seg_vec, pr.seg_inv
     tris, nbr, order, arm_cap = pr.tris, pr.nbr, pr.order, pr.arm_cap
@@ -271,6 +271,8 @@ def solve_frame(perf: Any, enc: Any, av: Any, pr: Any, do_encode: bool) -> None:
                        spheres_s, vnorm_s, nbr, mgap)
     place_vertices_into(tgt_vj, tgt_vl, G, P, tgt_verts)
     mesh_tables_into(tgt_verts, tris, bounds_t, spheres_t, vnorm_t, frames_t)
+    for e in range(4):
+        dpart[e, 3] = np.nan    # the decode's triangle share: computed at its first decode
     if flag != FLAG_MKM:
         # segment lengths of the avatar: IK below only moves rigid limb bones
         segments_into(P, seg_t, seg_vec, seg_len_t, seg_inv)
@@ -296,7 +298,7 @@ def solve_frame(perf: Any, enc: Any, av: Any, pr: Any, do_encode: bool) -> None:
                                          limbs_t[:, 2], ncomp, ctype, cidx, plen, pseg,
                                          seg_len_t, ref, rloc, vloc, vlen, coef, tau, lam,
                                          flag != FLAG_RD, params[3], radd, fadd, effseg_t,
-                                         hseg, effseg_s[e, 3])
+                                         hseg, effseg_s[e, 3], dpart)
             # far from every component the performer's own limb directions: blend towards
             # the copy pose as the performer's gap grows from far0 to far1 (of its height)
             a = _far_weight(egap[e] * inv_hs, far0, far1)

@@ -132,7 +132,8 @@ class PairTables:
         self.records["avatar"] = make_record("avatar", {
             **{k: a[k] for k in ("parents", "rot", "trans", "G", "P", "mode", "src_index", "C",
                                  "rest_rot", "rest_trans", "root_params", "trans_src",
-                                 "fcorr", "sub_end", "copyp", "targets", "fstate", "fbuf")},
+                                 "fcorr", "sub_end", "copyp", "targets", "fstate", "fbuf",
+                                 "dpart")},
             "src_hips": src_hips, "tgt_hips": tgt_hips, "vj": a["tgt_vj"], "vl": a["tgt_vl"],
             "capj": a["tgt_capj"], "cap_r": a["cap_r_t"], "eff_r": a["eff_r_t"],
             "effseg": a["effseg_t"], "limbs": a["limbs_t"], "floor": self.tgt_floor,
@@ -315,6 +316,8 @@ def build_pair_tables(source: Character, target: Character, settings: MethodSett
         "copyp": np.zeros((4, 3)), "hseg": np.zeros((4, kmax, 2)),
         "effseg_s": _segments(bs, settings), "effseg_t": _segments(bt, settings),
         "fstate": new_state(12), "fbuf": np.zeros(3),
+        # the decode's per-frame triangle share per effector (NaN: not yet this frame)
+        "dpart": np.full((4, 4), np.nan),
         "vnorm_s": np.zeros((bs.vert_joint.shape[0], 3)),
         "vnorm_t": np.zeros((bt.vert_joint.shape[0], 3)),
         "nbr": triangle_neighbors(bs.tris),

@@ -75,7 +75,7 @@ AVATAR_FIELDS: tuple[tuple[str, Any], ...] = (
     ("eff_r", _F1), ("effseg", _F2), ("limbs", _I2), ("floor", types.float64),
     ("fcorr", _F2), ("sub_end", _I1), ("verts", _F2), ("frames", _F2), ("bounds", _F1),
     ("spheres", _F2), ("vnorm", _F2), ("seg_len", _F1), ("copyp", _F2), ("targets", _F2),
-    ("fstate", _F2), ("fbuf", _F1))
+    ("fstate", _F2), ("fbuf", _F1), ("dpart", _F2))
 PAIR_FIELDS: tuple[tuple[str, Any], ...] = (
     ("ncomp", _I1), ("ctype", _I2), ("cidx", _I2), ("plen", _I2), ("pseg", _I3),
     ("seg_s", _I2), ("seg_t", _I2), ("seg_vec", _F2), ("seg_inv", _F1), ("tris", _I2),
@@ -141,7 +141,7 @@ def _new_avatar(parents: Any, rot: Any, trans: Any, G: Any, P: Any, mode: Any, s
                 root_params: Any, trans_src: Any, vj: Any, vl: Any, capj: Any, cap_r: Any,
                 eff_r: Any, effseg: Any, limbs: Any, floor: Any, fcorr: Any, sub_end: Any,
                 verts: Any, frames: Any, bounds: Any, spheres: Any, vnorm: Any, seg_len: Any,
-                copyp: Any, targets: Any, fstate: Any, fbuf: Any) -> Any:
+                copyp: Any, targets: Any, fstate: Any, fbuf: Any, dpart: Any) -> Any:
     r: Any = _new(AVATAR)
     r.parents = parents
     r.rot = rot
@@ -177,6 +177,7 @@ def _new_avatar(parents: Any, rot: Any, trans: Any, G: Any, P: Any, mode: Any, s
     r.targets = targets
     r.fstate = fstate
     r.fbuf = fbuf
+    r.dpart = dpart
     return r
 
 

@@ -44,6 +44,20 @@ def _paths(a: dict, e: int) -> list[list[int]]:
     return out
 
 
+def _decode(a: dict, tgt, e: int, G: np.ndarray, P: np.ndarray, verts: np.ndarray,
+            frames: np.ndarray, seg_len: np.ndarray, tau_floor: float,
+            part: np.ndarray) -> np.ndarray:
+    """The kernel's decode of effector e on the avatar pose (G, P) from the tables ``a``."""
+    return np.array(eg.decode_effector(
+        e, G, P, a["fcorr"], verts, tgt.body.tris.astype(np.int32), frames,
+        a["tgt_capj"][:, 0].copy(), a["tgt_capj"][:, 1].copy(), a["cap_r_t"],
+        tgt.body.floor_height, a["limbs_t"][:, 2].copy(), a["ncomp"], a["ctype"], a["cidx"],
+        a["plen"], a["pseg"], seg_len, a["ref"], a["rloc"], a["vloc"], a["vlen"], a["coef"],
+        a["tau"], a["lam"], True, tau_floor, a["eff_r_t"][e],
+        a["params"][eg.P_FLOOR_GAP_T + e], a["effseg_t"], a["hseg"], a["effseg_s"][e, 3],
+        part))
+
+
 def test_eq1_identity_and_tau_positive_on_real_frames(thinker) -> None:
     motion, perf = thinker
     rt = Retargeter(perf, load_character("ogre"), "egonorm")
@@ -120,16 +134,24 @@ def test_kernels_equal_numpy_reference(thinker, target: str) -> None:
             seg_vec = np.empty_like(a["seg_vec"])
             seg_len = np.empty(seg_vec.shape[0])
             eg.segments_into(Pt, a["seg_t"], seg_vec, seg_len, np.empty(seg_vec.shape[0]))
-            got = eg.decode_effector(e, Gt, Pt, a["fcorr"], tgt_verts,
-                                     tgt.body.tris.astype(np.int32), frames_t,
-                                     a["tgt_capj"][:, 0].copy(), a["tgt_capj"][:, 1].copy(),
-                                     a["cap_r_t"], tgt.body.floor_height,
-                                     a["limbs_t"][:, 2].copy(), a["ncomp"], a["ctype"],
-                                     a["cidx"], a["plen"], a["pseg"], seg_len, a["ref"],
-                                     a["rloc"], a["vloc"], a["vlen"], a["coef"], a["tau"],
-                                     a["lam"], True, settings.tau_floor, a["eff_r_t"][e],
-                                     a["params"][eg.P_FLOOR_GAP_T + e], a["effseg_t"],
-                                     a["hseg"], a["effseg_s"][e, 3])
-            assert np.allclose(np.array(got), want, atol=1e-9)
+            part = np.full((4, 4), np.nan)
+
+            def decode(G: np.ndarray, P: np.ndarray, part: np.ndarray, e: int = e,
+                       seg_len: np.ndarray = seg_len, frames_t: np.ndarray = frames_t,
+                       verts: np.ndarray = tgt_verts, a: dict = a) -> np.ndarray:
+                return _decode(a, tgt, e, G, P, verts, frames_t, seg_len, settings.tau_floor,
+                               part)
+
+            got = decode(Gt, Pt, part)
+            assert np.allclose(got, want, atol=1e-9)
+            assert not np.isnan(part[e]).any()  # the triangles' share is kept
+            # a second decode in the same frame reuses it: the same target, also after the
+            # limbs moved (the IK between the sweep's decodes; the mesh stays as it was)
+            assert np.allclose(decode(Gt, Pt, part), got, rtol=0, atol=1e-12)
+            Gm, Pm = Gt.copy(), Pt.copy()
+            Pm[a["limbs_t"][1 - e % 2, 1]] += [0.05, -0.03, 0.02]  # the other arm's elbow
+            Gm[a["limbs_t"][e, 2]] = Gt[a["limbs_t"][e, 0]]  # this hand's turn
+            fresh = np.full((4, 4), np.nan)
+            assert np.allclose(decode(Gm, Pm, part), decode(Gm, Pm, fresh), rtol=0, atol=1e-12)
 
 
