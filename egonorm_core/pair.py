@@ -293,15 +293,18 @@ def solve_frame(perf: Any, enc: Any, av: Any, pr: Any, do_encode: bool) -> None:
         else:
             radd = surf * (eff_r_s[e] if flag == FLAG_RD else eff_r_t[e])
             fadd = surf * params[(P_FLOOR_GAP_S if flag == FLAG_RD else P_FLOOR_GAP_T) + e]
-            tx, ty, tz = decode_effector(e, G, P, fcorr, tgt_verts, tris, frames_t,
-                                         tgt_capj[:, 0], tgt_capj[:, 1], cap_r_t, tgt_floor,
-                                         limbs_t[:, 2], ncomp, ctype, cidx, plen, pseg,
-                                         seg_len_t, ref, rloc, vloc, vlen, coef, tau, lam,
-                                         flag != FLAG_RD, params[3], radd, fadd, effseg_t,
-                                         hseg, effseg_s[e, 3], dpart)
             # far from every component the performer's own limb directions: blend towards
-            # the copy pose as the performer's gap grows from far0 to far1 (of its height)
+            # the copy pose as the performer's gap grows from far0 to far1 (of its height);
+            # beyond far1 the decoded target has weight 0 and is not computed
             a = _far_weight(egap[e] * inv_hs, far0, far1)
+            tx, ty, tz = 0.0, 0.0, 0.0
+            if a > 0.0:
+                tx, ty, tz = decode_effector(e, G, P, fcorr, tgt_verts, tris, frames_t,
+                                             tgt_capj[:, 0], tgt_capj[:, 1], cap_r_t,
+                                             tgt_floor, limbs_t[:, 2], ncomp, ctype, cidx,
+                                             plen, pseg, seg_len_t, ref, rloc, vloc, vlen,
+                                             coef, tau, lam, flag != FLAG_RD, params[3], radd,
+                                             fadd, effseg_t, hseg, effseg_s[e, 3], dpart)
             if a < 1.0:
                 tx = a * tx + (1.0 - a) * copyp[e, 0]
                 ty = a * ty + (1.0 - a) * copyp[e, 1]
