@@ -12,6 +12,11 @@ off: they let the compiler assume no NaN/inf, which would defeat the guards.
 
 Set ``NUMBA_DISABLE_JIT=1`` to run every kernel as plain Python (for coverage/debugging).
 
+:func:`njit_inline` is for the small scalar helpers of the hot loops (closest points,
+quaternion products, segment parameters, the IK's middle joint): numba inlines them into
+each caller, which saves the call and the tuple returned through memory (``egonorm bench
+core`` about 7 % faster) at the price of a longer cold compile.
+
 :func:`compiled_entry` gives the compiled entry point of a kernel for one argument signature:
 calling it skips the dispatcher's per-call type resolution of every argument (for the
 per-frame kernel's four records ~2 us per call, a structref's type being resolved in Python).
@@ -48,3 +53,9 @@ def compiled_entry(kernel: Any, args: tuple[Any, ...]) -> Callable[..., Any] | N
 def njit(fn: F) -> F:
     """Compile ``fn`` in nopython mode with egonorm's options."""
     return numba.njit(**JIT_OPTIONS)(fn)  # type: ignore[no-any-return]
+
+
+def njit_inline(fn: F) -> F:
+    """As :func:`njit`, inlined into its callers at numba-IR level (small scalar helpers of
+    the hot loops: no call, no tuple return through memory)."""
+    return numba.njit(inline="always", **JIT_OPTIONS)(fn)  # type: ignore[no-any-return]

@@ -25,7 +25,7 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from ._jit import njit
+from ._jit import njit, njit_inline
 from .geometry import capsule_point, closest_on_triangle
 from .quat import qmul_s, qrot_s
 
@@ -75,14 +75,14 @@ def segments_into(P: NDArray[np.float64], seg: NDArray[np.int32],
         out_inv[s] = 1.0 / ln if ln > _TINY else 0.0
 
 
-@njit
+@njit_inline
 def _frame_quat(G: NDArray[np.float64], fcorr: NDArray[np.float64], j: int
                 ) -> tuple[float, float, float, float]:
     return qmul_s(G[j, 0], G[j, 1], G[j, 2], G[j, 3],
                   fcorr[j, 0], fcorr[j, 1], fcorr[j, 2], fcorr[j, 3])
 
 
-@njit
+@njit_inline
 def _capsule_reference(G: NDArray[np.float64], P: NDArray[np.float64],
                        fcorr: NDArray[np.float64], j0: int, j1: int, radius: float, t: float,
                        lx: float, ly: float, lz: float) -> tuple[float, float, float]:
@@ -131,7 +131,7 @@ def reference_point(G: NDArray[np.float64], P: NDArray[np.float64], fcorr: NDArr
     return ex, floor_h, ez
 
 
-@njit
+@njit_inline
 def _seg_param(qx: float, qy: float, qz: float, dx: float, dy: float, dz: float,
                length: float) -> float:
     """Parameter in [0, 1] of the projection of q (relative to the segment's start) on the

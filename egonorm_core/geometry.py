@@ -10,12 +10,12 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from ._jit import njit
+from ._jit import njit, njit_inline
 
 _TINY = 1e-12
 
 
-@njit
+@njit_inline
 def closest_on_triangle(px: float, py: float, pz: float,
                         ax: float, ay: float, az: float,
                         bx: float, by: float, bz: float,
@@ -61,7 +61,7 @@ def closest_on_triangle(px: float, py: float, pz: float,
     return 1.0 - v - w, v, w
 
 
-@njit
+@njit_inline
 def triangle_cross(verts: NDArray[np.float64], tris: NDArray[np.int32], t: int
                    ) -> tuple[float, float, float, float, float, float]:
     """Edge ab and the unnormalized normal (b - a) x (c - a) of triangle t (twice its area,
@@ -76,7 +76,7 @@ def triangle_cross(verts: NDArray[np.float64], tris: NDArray[np.int32], t: int
     return (e1x, e1y, e1z, e1y * fz - e1z * fy, e1z * fx - e1x * fz, e1x * fy - e1y * fx)
 
 
-@njit
+@njit_inline
 def triangle_frame(verts: NDArray[np.float64], tris: NDArray[np.int32], t: int
                    ) -> tuple[float, float, float, float, float, float, float, float, float]:
     """Orthonormal frame (e1, e2, n) of triangle t: e1 along edge ab, n the outward normal."""
@@ -107,7 +107,7 @@ def triangle_frames_into(verts: NDArray[np.float64], tris: NDArray[np.int32],
             out[t, i] = f[i]
 
 
-@njit
+@njit_inline
 def capsule_point(P: NDArray[np.float64], j0: int, j1: int, px: float, py: float, pz: float
                   ) -> tuple[float, float, float, float]:
     """Axial parameter t in [0, 1] and axis point of the segment P[j0]->P[j1] closest to p."""
@@ -253,7 +253,7 @@ def bounds_into(verts: NDArray[np.float64], out: NDArray[np.float64]) -> None:
                 out[3 + k] = v
 
 
-@njit
+@njit_inline
 def box_distance(b: NDArray[np.float64], px: float, py: float, pz: float) -> float:
     """Distance [m] from p to the box ``b`` (0 inside): a lower bound of the distance to
     anything inside the box."""

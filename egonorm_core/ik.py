@@ -14,7 +14,7 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from ._jit import njit
+from ._jit import njit, njit_inline
 from .quat import qmul_s, qnormalize_s, qrot_s
 
 _TINY = 1e-12
@@ -48,7 +48,7 @@ def fk_from(start: int, parents: NDArray[np.int32], rot: NDArray[np.float64],
         P[j, 2] = P[p, 2] + tz
 
 
-@njit
+@njit_inline
 def quat_from_frames(u0x: float, u0y: float, u0z: float, n0x: float, n0y: float, n0z: float,
                      u1x: float, u1y: float, u1z: float, n1x: float, n1y: float, n1z: float
                      ) -> tuple[float, float, float, float]:
@@ -82,7 +82,7 @@ def quat_from_frames(u0x: float, u0y: float, u0z: float, n0x: float, n0y: float,
     return qnormalize_s((m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s)
 
 
-@njit
+@njit_inline
 def _unit(x: float, y: float, z: float) -> tuple[float, float, float, float]:
     n = math.sqrt(x * x + y * y + z * z)
     if n < _TINY:
@@ -112,7 +112,7 @@ def limb_plane(G: NDArray[np.float64], P: NDArray[np.float64], ju: int, jl: int,
     return dx, dy, dz, px, py, pz
 
 
-@njit
+@njit_inline
 def solve_middle(sx: float, sy: float, sz: float, l1: float, l2: float,
                  tx: float, ty: float, tz: float, px: float, py: float, pz: float,
                  swivel: float) -> tuple[float, float, float, float, float, float]:
@@ -153,7 +153,7 @@ def solve_middle(sx: float, sy: float, sz: float, l1: float, l2: float,
     return mx, my, mz, sx + L * dx, sy + L * dy, sz + L * dz
 
 
-@njit
+@njit_inline
 def _set_world(j: int, gw: float, gx: float, gy: float, gz: float,
                parents: NDArray[np.int32], rot: NDArray[np.float64],
                G: NDArray[np.float64]) -> None:

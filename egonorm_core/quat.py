@@ -12,12 +12,12 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ._jit import njit
+from ._jit import njit, njit_inline
 
 _AXES = {"X": 0, "Y": 1, "Z": 2}
 
 
-@njit
+@njit_inline
 def qmul_s(aw: float, ax: float, ay: float, az: float,
            bw: float, bx: float, by: float, bz: float) -> tuple[float, float, float, float]:
     """Hamilton product a*b of two quaternions given as scalars."""
@@ -27,7 +27,7 @@ def qmul_s(aw: float, ax: float, ay: float, az: float,
             aw * bz + ax * by - ay * bx + az * bw)
 
 
-@njit
+@njit_inline
 def qrot_s(w: float, x: float, y: float, z: float,
            vx: float, vy: float, vz: float) -> tuple[float, float, float]:
     """Rotate vector v by unit quaternion q (q v q*)."""
