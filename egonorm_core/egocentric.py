@@ -277,23 +277,53 @@ def encode_into(G: NDArray[np.float64], P: NDArray[np.float64], fcorr: NDArray[n
             vx, vy, vz = px - xx, py - xy, pz - xz
             vn = math.sqrt(vx * vx + vy * vy + vz * vz)
             gmin = min(gmin, vn - eff_r[e])
+            hseg[e, k, 0] = s_k
             if typ == COMP_TRI:
                 sgap[e, k] = vn - eff_r[e]    # the mesh as a whole is the reference there
-            hseg[e, k, 0] = s_k
+                if vn > CONTACT_EPS:
+                    cosn = (vx * tri_frames[idx, 6] + vy * tri_frames[idx, 7]
+                            + vz * tri_frames[idx, 8]) / vn
+            elif typ == COMP_FLOOR and vn > CONTACT_EPS:
+                cosn = vy / vn
+            # importance = proximity x orientation
+            d = max(vn - eff_r[e], eps)
+            if power == 2.0:
+                prox = 1.0 / (d * d)
+            elif power == 1.0:
+                prox = 1.0 / d
+            else:
+                prox = 1.0 / d ** power
+            lk = prox * (ofloor + (1.0 - ofloor) * max(cosn, 0.0))
+            lam[e, k] = lk
+            wsum += lk
+            # v and |v| wait in vloc / vlen for the second loop (short loop bodies: the
+            # closest points of one component overlap the path sums of another)
+            vloc[e, k, 0] = vx
+            vloc[e, k, 1] = vy
+            vloc[e, k, 2] = vz
+            vlen[e, k] = vn
+        egap[e] = gmin
+        inv_w = 1.0 / wsum if wsum > 0.0 else 1.0
+        for k in range(ncomp[e]):
+            lam[e, k] *= inv_w
+            typ = ctype[e, k]
+            idx = cidx[e, k]
+            vx, vy, vz = vloc[e, k, 0], vloc[e, k, 1], vloc[e, k, 2]
+            vn = vlen[e, k]
             # Eq. 2-3 over the kinematic path
             tau_k = 0.0
             slen = 0.0
             inv_vn = 1.0 / vn if vn > CONTACT_EPS else 0.0
             for i in range(plen[e, k] - 1):
                 sg = pseg[e, k, i]
-                sl = seg_len[sg]
-                slen += sl
+                slen += seg_len[sg]
                 # c_i = |v . s_i| / (|v| |s_i|); |s_i| c_i = |v . s_i| / |v|
-                dot = abs(vx * seg_vec[sg, 0] + vy * seg_vec[sg, 1] + vz * seg_vec[sg, 2])
-                coef[e, k, i] = dot * inv_vn * seg_inv[sg]
-                tau_k += dot * inv_vn
+                dot = abs(vx * seg_vec[sg, 0] + vy * seg_vec[sg, 1] + vz * seg_vec[sg, 2]) \
+                    * inv_vn
+                coef[e, k, i] = dot * seg_inv[sg]
+                tau_k += dot
             # the effector's own segment, from the joint to the effector point
-            hl = s_k * seg_l
+            hl = hseg[e, k, 0] * seg_l
             hdot = abs(vx * dx + vy * dy + vz * dz) * inv_vn
             hseg[e, k, 1] = hdot
             tau_k += hl * hdot
@@ -304,7 +334,7 @@ def encode_into(G: NDArray[np.float64], P: NDArray[np.float64], fcorr: NDArray[n
             # surface-gap setting the length is the gap between the effector's surface and
             # the component, |v| - r_e, so the avatar's own effector radius is added back
             if vn > CONTACT_EPS:
-                hx, hy, hz = vx / vn, vy / vn, vz / vn
+                hx, hy, hz = vx * inv_vn, vy * inv_vn, vz * inv_vn
                 # the floor's gap counts from the standing gap of the calibration pose, so
                 # the performer's stance maps onto the avatar's own stance
                 rest = params[P_FLOOR_GAP_S + e] if typ == COMP_FLOOR else 0.0
@@ -320,9 +350,6 @@ def encode_into(G: NDArray[np.float64], P: NDArray[np.float64], fcorr: NDArray[n
                                  + hz * tri_frames[idx, 5])
                 vloc[e, k, 2] = (hx * tri_frames[idx, 6] + hy * tri_frames[idx, 7]
                                  + hz * tri_frames[idx, 8])
-                if vn > CONTACT_EPS:
-                    cosn = (vx * tri_frames[idx, 6] + vy * tri_frames[idx, 7]
-                            + vz * tri_frames[idx, 8]) / vn
             elif typ == COMP_CAP:
                 fw, fx, fy, fz = _frame_quat(G, fcorr, cap_j0[idx])
                 lx, ly, lz = qrot_s(fw, -fx, -fy, -fz, hx, hy, hz)
@@ -333,24 +360,6 @@ def encode_into(G: NDArray[np.float64], P: NDArray[np.float64], fcorr: NDArray[n
                 vloc[e, k, 0] = hx
                 vloc[e, k, 1] = hy
                 vloc[e, k, 2] = hz
-                if vn > CONTACT_EPS:
-                    cosn = vy / vn
-            # importance = proximity x orientation
-            d = max(vn - eff_r[e], eps)
-            if power == 2.0:
-                prox = 1.0 / (d * d)
-            elif power == 1.0:
-                prox = 1.0 / d
-            else:
-                prox = 1.0 / d ** power
-            orient = ofloor + (1.0 - ofloor) * max(cosn, 0.0)
-            lam[e, k] = prox * orient
-            wsum += lam[e, k]
-        egap[e] = gmin
-        if wsum > 0.0:
-            inv = 1.0 / wsum
-            for k in range(ncomp[e]):
-                lam[e, k] *= inv
 
 
 @njit

@@ -184,9 +184,12 @@ class PairTables:
             self._entry = compiled_entry(ego_step, args)
 
 
+_F64 = np.dtype(np.float64)
+
+
 def _plain_frame(a: Any) -> bool:
     """A C-contiguous 2-d float64 numpy array (the type the entry point is compiled for)."""
-    return (type(a) is np.ndarray and a.dtype == np.float64 and a.ndim == 2
+    return (type(a) is np.ndarray and a.dtype is _F64 and a.ndim == 2
             and a.flags.c_contiguous)
 
 
