@@ -25,7 +25,7 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from ._jit import njit
+from ._jit import njit, njit_inline
 from .geometry import capsule_ends, closest_on_triangle, segment_pair_param, segment_point
 from .quat import qmul_s, qrot_s
 
@@ -82,14 +82,14 @@ def segments_into(P: NDArray[np.float64], seg: NDArray[np.int32],
         out_inv[s] = 1.0 / ln if ln > _TINY else 0.0
 
 
-@njit
+@njit_inline
 def _frame_quat(G: NDArray[np.float64], fcorr: NDArray[np.float64], j: int
                 ) -> tuple[float, float, float, float]:
     return qmul_s(G[j, 0], G[j, 1], G[j, 2], G[j, 3],
                   fcorr[j, 0], fcorr[j, 1], fcorr[j, 2], fcorr[j, 3])
 
 
-@njit
+@njit_inline
 def _capsule_reference(G: NDArray[np.float64], P: NDArray[np.float64],
                        fcorr: NDArray[np.float64], j0: int, j1: int,
                        off: NDArray[np.float64], i: int, radius: float, t: float,
@@ -141,7 +141,7 @@ def reference_point(G: NDArray[np.float64], P: NDArray[np.float64], fcorr: NDArr
     return ex, floor_h, ez
 
 
-@njit
+@njit_inline
 def _seg_param(qx: float, qy: float, qz: float, dx: float, dy: float, dz: float,
                length: float) -> float:
     """Parameter in [0, 1] of the projection of q (relative to the segment's start) on the
@@ -312,22 +312,52 @@ def encode_into(G: NDArray[np.float64], P: NDArray[np.float64], fcorr: NDArray[n
                 sv = csd
                 ux, uy, uz = cux, cuy, cuz
             gmin = min(gmin, sv - eff_r[e])
+            hseg[e, k, 0] = s_k
             if typ == COMP_TRI:
                 sgap[e, k] = vn - eff_r[e]    # the mesh as a whole is the reference there
-            hseg[e, k, 0] = s_k
+                if vn > CONTACT_EPS:
+                    cosn = (vx * tri_frames[idx, 6] + vy * tri_frames[idx, 7]
+                            + vz * tri_frames[idx, 8]) / vn
+            elif typ == COMP_FLOOR and vn > CONTACT_EPS:
+                cosn = vy / vn
+            # importance = proximity x orientation
+            d = max(sv - eff_r[e], eps)
+            if power == 2.0:
+                prox = 1.0 / (d * d)
+            elif power == 1.0:
+                prox = 1.0 / d
+            else:
+                prox = 1.0 / d ** power
+            lk = prox * (ofloor + (1.0 - ofloor) * max(cosn, 0.0))
+            lam[e, k] = lk
+            wsum += lk
+            # the direction u and the signed length wait in vloc / vlen for the second
+            # loop (short loop bodies: the closest points of one component overlap the path
+            # sums of another)
+            vloc[e, k, 0] = ux
+            vloc[e, k, 1] = uy
+            vloc[e, k, 2] = uz
+            vlen[e, k] = sv
+        egap[e] = gmin
+        inv_w = 1.0 / wsum if wsum > 0.0 else 1.0
+        for k in range(ncomp[e]):
+            lam[e, k] *= inv_w
+            typ = ctype[e, k]
+            idx = cidx[e, k]
+            ux, uy, uz = vloc[e, k, 0], vloc[e, k, 1], vloc[e, k, 2]
+            sv = vlen[e, k]
             # Eq. 2-3 over the kinematic path
             tau_k = 0.0
             slen = 0.0
             for i in range(plen[e, k] - 1):
                 sg = pseg[e, k, i]
-                sl = seg_len[sg]
-                slen += sl
+                slen += seg_len[sg]
                 # c_i = |v . s_i| / (|v| |s_i|); |s_i| c_i = |v . s_i| / |v|
                 dot = abs(ux * seg_vec[sg, 0] + uy * seg_vec[sg, 1] + uz * seg_vec[sg, 2])
                 coef[e, k, i] = dot * seg_inv[sg]
                 tau_k += dot
             # the effector's own segment, from the joint to the effector point
-            hl = s_k * seg_l
+            hl = hseg[e, k, 0] * seg_l
             hdot = abs(ux * dx + uy * dy + uz * dz)
             hseg[e, k, 1] = hdot
             tau_k += hl * hdot
@@ -337,7 +367,7 @@ def encode_into(G: NDArray[np.float64], P: NDArray[np.float64], fcorr: NDArray[n
             # stored: the unit direction and the normalized length (Eq. 3); with the
             # surface-gap setting the length is the gap between the effector's surface and
             # the component, |v| - r_e, so the avatar's own effector radius is added back
-            if vn > CONTACT_EPS or (typ == COMP_CAP and signed_caps):
+            if ux != 0.0 or uy != 0.0 or uz != 0.0:
                 hx, hy, hz = ux, uy, uz
                 # the floor's gap counts from the standing gap of the calibration pose, so
                 # the performer's stance maps onto the avatar's own stance
@@ -354,9 +384,6 @@ def encode_into(G: NDArray[np.float64], P: NDArray[np.float64], fcorr: NDArray[n
                                  + hz * tri_frames[idx, 5])
                 vloc[e, k, 2] = (hx * tri_frames[idx, 6] + hy * tri_frames[idx, 7]
                                  + hz * tri_frames[idx, 8])
-                if vn > CONTACT_EPS:
-                    cosn = (vx * tri_frames[idx, 6] + vy * tri_frames[idx, 7]
-                            + vz * tri_frames[idx, 8]) / vn
             elif typ == COMP_CAP:
                 fw, fx, fy, fz = _frame_quat(G, fcorr, cap_j0[idx])
                 lx, ly, lz = qrot_s(fw, -fx, -fy, -fz, hx, hy, hz)
@@ -367,24 +394,6 @@ def encode_into(G: NDArray[np.float64], P: NDArray[np.float64], fcorr: NDArray[n
                 vloc[e, k, 0] = hx
                 vloc[e, k, 1] = hy
                 vloc[e, k, 2] = hz
-                if vn > CONTACT_EPS:
-                    cosn = vy / vn
-            # importance = proximity x orientation
-            d = max(sv - eff_r[e], eps)
-            if power == 2.0:
-                prox = 1.0 / (d * d)
-            elif power == 1.0:
-                prox = 1.0 / d
-            else:
-                prox = 1.0 / d ** power
-            orient = ofloor + (1.0 - ofloor) * max(cosn, 0.0)
-            lam[e, k] = prox * orient
-            wsum += lam[e, k]
-        egap[e] = gmin
-        if wsum > 0.0:
-            inv = 1.0 / wsum
-            for k in range(ncomp[e]):
-                lam[e, k] *= inv
 
 
 @njit
@@ -401,7 +410,8 @@ def decode_effector(e: int, G: NDArray[np.float64], P: NDArray[np.float64],
                     coef: NDArray[np.float64], tau: NDArray[np.float64],
                     lam: NDArray[np.float64], normalized: bool, tfloor: float,
                     radd: float, fadd: float, effseg: NDArray[np.float64],
-                    hseg: NDArray[np.float64], src_len: float) -> tuple[float, float, float]:
+                    hseg: NDArray[np.float64], src_len: float,
+                    part: NDArray[np.float64]) -> tuple[float, float, float]:
     """Target position of effector ``e`` on the avatar (METHOD.md §3, Eq. 4).
 
     ``G``/``P``/``verts``/``tri_frames`` describe the avatar's current pose, ``seg_len`` its
@@ -418,6 +428,13 @@ def decode_effector(e: int, G: NDArray[np.float64], P: NDArray[np.float64],
     the current pose, ``src_len`` the performer's segment length): the offset is scaled
     like the vector it is part of, so turning the hand about the wrist moves the decoded
     point and the offset alike and leaves the joint where it was.
+    ``part`` (4, 4) holds per effector the mesh triangles' share of the sum, which depends
+    on the pose only through ``verts``, ``tri_frames`` and ``seg_len`` (set once per frame:
+    the IK moves limbs, not the head and torso): sum lam_k (x'_k + v'_k) and sum lam_k *
+    offset_k over the triangles. A row whose last entry is NaN is computed and stored; a
+    stored row is used as it is (a second decode of the effector in the same frame, the
+    sweep, then only visits the capsules and the floor). Set ``part[:, 3]`` to NaN whenever
+    the mesh changes.
     Returns p*_e = sum_k lam_k (x'_k + v'_k) [m].
     """
     je = eff[e]
@@ -426,9 +443,17 @@ def decode_effector(e: int, G: NDArray[np.float64], P: NDArray[np.float64],
     dx, dy, dz = qrot_s(G[je, 0], G[je, 1], G[je, 2], G[je, 3],
                         effseg[e, 0], effseg[e, 1], effseg[e, 2])
     ox, oy, oz = 0.0, 0.0, 0.0
+    # the triangles' share: sum lam (x' + v') in t*, sum lam * offset length in tso
+    known = part[e, 3] == part[e, 3]
+    if known:
+        tx, ty, tz, tso = part[e, 0], part[e, 1], part[e, 2], part[e, 3]
+    else:
+        tx, ty, tz, tso = 0.0, 0.0, 0.0, 0.0
     # written without array views or helper calls in the loop: this is the hottest loop
     for k in range(ncomp[e]):
         typ = ctype[e, k]
+        if known and typ == COMP_TRI:
+            continue
         idx = cidx[e, k]
         hx, hy, hz = vloc[e, k, 0], vloc[e, k, 1], vloc[e, k, 2]
         sl_k = hseg[e, k, 0] * seg_l
@@ -467,12 +492,23 @@ def decode_effector(e: int, G: NDArray[np.float64], P: NDArray[np.float64],
         add = radd + fadd if typ == COMP_FLOOR else radd
         ln = add + tp * vlen[e, k] if (hx != 0.0 or hy != 0.0 or hz != 0.0) else 0.0
         so = hseg[e, k, 0] * src_len * tp / tau[e, k]
+        if typ == COMP_TRI:
+            tx += lk * (xx + ln * wx)
+            ty += lk * (xy + ln * wy)
+            tz += lk * (xz + ln * wz)
+            tso += lk * so
+            continue
         if typ == COMP_FLOOR:
             xx += so * dx
             xz += so * dz
         ox += lk * (xx + ln * wx - so * dx)
         oy += lk * (xy + ln * wy - so * dy)
         oz += lk * (xz + ln * wz - so * dz)
-    return ox, oy, oz
+    if not known:
+        part[e, 0] = tx
+        part[e, 1] = ty
+        part[e, 2] = tz
+        part[e, 3] = tso
+    return ox + tx - tso * dx, oy + ty - tso * dy, oz + tz - tso * dz
 
 

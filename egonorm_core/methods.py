@@ -69,7 +69,9 @@ class MethodSettings:
         per_part_clearance: the penetration relaxation keeps the performer's clearance to
             each part (up to ``clearance_keep``) instead of capping every part's at the
             performer's smallest gap to anything, so a hand near one part is not let onto
-            another it was clear of.
+            another it was clear of; blended in as that smallest gap grows from 0.5 % to
+            2 % of the performer's height, so a hand touching one part is never pushed off
+            it by another.
         hand_contact: each hand relates to the other hand's capsule (wrist to fingertips)
             as a component of its own, so that hands together stay together; off: the
             other hand is reached only through the other forearm's capsule.

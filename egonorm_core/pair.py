@@ -40,14 +40,12 @@ from .egocentric import (
 from .filters import one_euro_into
 from .fk import fk_into
 from .geometry import (
-    bounds_into,
     box_distance,
     capsule_ends,
     mesh_signed_distance,
+    mesh_tables_into,
     triangle_frame,
     triangle_frames_into,
-    triangle_spheres_into,
-    vertex_normals_into,
 )
 from .ik import apply_limb, limb_plane, solve_middle
 from .limb_relax import clearance, swivel_relax, target_relax
@@ -56,6 +54,10 @@ from .quat import qrot_s
 
 #: a target closer than this to its allowed gap is left where it is [m]
 _PUSH_TOL = 1e-9
+#: per_part_clearance: the performer's smallest gap (fraction of its height) below which
+#: the old cap holds, and above which each part keeps its own clearance
+_PART_G0 = 0.005
+_PART_G1 = 0.02
 
 
 @njit
@@ -84,7 +86,7 @@ def _push_out(e: int, px: float, py: float, pz: float, r_e: float, je: int,
               spheres: NDArray[np.float64], vnormals: NDArray[np.float64],
               nbr: NDArray[np.int32], sgap: NDArray[np.float64], mgap: NDArray[np.float64],
               egap: NDArray[np.float64], keep: float, hratio: float, relative: bool,
-              soft: float, seg_relax: bool, per_part: bool) -> tuple[float, float, float]:
+              soft: float, seg_relax: bool, per_part: float) -> tuple[float, float, float]:
     """Move p out of what the avatar's body (mesh, off-chain capsules, floor) intrudes on
     beyond the performer's own gap to the same part; 3 passes.
 
@@ -93,8 +95,10 @@ def _push_out(e: int, px: float, py: float, pz: float, r_e: float, je: int,
     to the mesh), capped for the body by the performer's smallest gap to anything
     (``egap``, ``mgap``) clamped to [0, ``keep``] (a target is pushed out by at most the
     performer's clearance, and never further than ``keep`` [m]), capped at 0 for the floor,
-    and scaled by ``hratio`` (avatar / performer height); with ``per_part`` the cap is
-    ``keep`` alone, so each part keeps the performer's clearance to that part:
+    and scaled by ``hratio`` (avatar / performer height); ``per_part`` in [0, 1] moves that
+    cap towards ``keep`` alone, so each part keeps the performer's clearance to that part
+    (the caller gives 0 where the performer touches something, so a push off one part does
+    not break a contact with another):
     where the performer is 1 cm inside its own thigh, the avatar may be 1 cm x hratio inside
     its own, so the performer's own skeleton is reproduced exactly. With ``seg_relax``
     (the encoding's ``sgap`` then refers to the same point) the point kept out of a
@@ -106,9 +110,10 @@ def _push_out(e: int, px: float, py: float, pz: float, r_e: float, je: int,
     than allowed moves out by :func:`_soft_push` (``delta``, ``soft``) along the same
     direction, so the relaxation sets in smoothly (``soft`` = 0: onto the allowed gap).
     """
-    # the cap of the allowed gaps: with ``per_part`` each part's own gap up to ``keep``,
-    # else the performer's smallest gap to anything
-    g_keep = keep if per_part else min(max(min(egap[e], mgap[e]), 0.0), keep)
+    # the cap of the allowed gaps: the performer's smallest gap to anything, moving
+    # towards ``keep`` (each part its own gap) with the weight ``per_part``
+    g_keep = min(max(min(egap[e], mgap[e]), 0.0), keep)
+    g_keep += per_part * (keep - g_keep)
     sx_, sy_, sz_ = qrot_s(G[je, 0], G[je, 1], G[je, 2], G[je, 3],
                            effseg[e, 0], effseg[e, 1], effseg[e, 2])
     for _ in range(3):
@@ -181,16 +186,13 @@ def _mesh_gaps(P: NDArray[np.float64], verts: NDArray[np.float64], tris: NDArray
                vnormals: NDArray[np.float64], nbr: NDArray[np.int32],
                out: NDArray[np.float64]) -> None:
     """The performer's signed gap (4,) [m] of each effector's surface to its mesh (posed
-    ``verts``); also fills the mesh's ``bounds``, ``spheres`` and ``vnormals``. Only gaps
+    ``verts``, its ``bounds``, ``spheres`` and ``vnormals`` current). Only gaps
     below ``keep`` matter to the relaxation; beyond the mesh's bounds by more than the
     effector radius + ``keep`` the gap is reported as 1e300."""
     if tris.shape[0] == 0:
         for e in range(4):
             out[e] = 1e300
         return
-    bounds_into(verts, bounds)
-    triangle_spheres_into(verts, tris, spheres)
-    vertex_normals_into(verts, tris, vnormals)
     for e in range(4):
         j = eff[e]
         x, y, z = P[j, 0], P[j, 1], P[j, 2]
@@ -229,7 +231,7 @@ def solve_frame(perf: Any, enc: Any, av: Any, pr: Any, do_encode: bool) -> None:
     eff_r_t, effseg_t, limbs_t, tgt_floor = av.eff_r, av.effseg, av.limbs, av.floor
     fcorr, sub_end, tgt_verts, frames_t = av.fcorr, av.sub_end, av.verts, av.frames
     bounds_t, spheres_t, vnorm_t, seg_len_t = av.bounds, av.spheres, av.vnorm, av.seg_len
-    copyp, targets, fstate, fbuf = av.copyp, av.targets, av.fstate, av.fbuf
+    copyp, targets, fstate, fbuf, dpart = av.copyp, av.targets, av.fstate, av.fbuf, av.dpart
     ncomp, ctype, cidx, plen, pseg = pr.ncomp, pr.ctype, pr.cidx, pr.plen, pr.pseg
     seg_s, seg_t, seg_vec, seg_inv = pr.seg_s, pr.seg_t, pr.seg_vec, pr.seg_inv
     tris, nbr, order, arm_cap = pr.tris, pr.nbr, pr.order, pr.arm_cap
@@ -249,22 +251,25 @@ def solve_frame(perf: Any, enc: Any, av: Any, pr: Any, do_encode: bool) -> None:
     inv_hs = params[P_INV_HEIGHT]
     if flag != FLAG_MKM and do_encode:
         place_vertices_into(src_vj, src_vl, src_G, src_P, src_verts)
-        triangle_frames_into(src_verts, tris, frames_s)
+        if relax or swivel_on:
+            # the relaxations also read the performer mesh's culling tables
+            mesh_tables_into(src_verts, tris, bounds_s, spheres_s, vnorm_s, frames_s)
+        else:
+            triangle_frames_into(src_verts, tris, frames_s)
         segments_into(src_P, seg_s, seg_vec, seg_len_s, seg_inv)
         encode_into(src_G, src_P, src_ident, src_verts, tris, frames_s, src_capj[:, 0],
                     src_capj[:, 1], cap_r_s, capoff_s, src_floor, limbs_s[:, 2], eff_r_s,
                     ncomp, ctype, cidx, plen, pseg, seg_vec, seg_len_s, seg_inv, params, ref,
                     rloc, vloc, vlen, coef, tau, lam, egap, sgap, effseg_s, hseg)
         if relax or swivel_on:
-            # only the relaxations read the performer's mesh gaps and culling tables
+            # only the relaxations read the performer's mesh gaps
             _mesh_gaps(src_P, src_verts, tris, limbs_s[:, 2], eff_r_s, keep, bounds_s,
                        spheres_s, vnorm_s, nbr, mgap)
     place_vertices_into(tgt_vj, tgt_vl, G, P, tgt_verts)
-    bounds_into(tgt_verts, bounds_t)
-    triangle_spheres_into(tgt_verts, tris, spheres_t)
-    vertex_normals_into(tgt_verts, tris, vnorm_t)
+    mesh_tables_into(tgt_verts, tris, bounds_t, spheres_t, vnorm_t, frames_t)
+    for e in range(4):
+        dpart[e, 3] = np.nan    # the decode's triangle share: computed at its first decode
     if flag != FLAG_MKM:
-        triangle_frames_into(tgt_verts, tris, frames_t)
         # segment lengths of the avatar: IK below only moves rigid limb bones
         segments_into(P, seg_t, seg_vec, seg_len_t, seg_inv)
     for e in range(4):
@@ -284,15 +289,19 @@ def solve_frame(perf: Any, enc: Any, av: Any, pr: Any, do_encode: bool) -> None:
         else:
             radd = surf * (eff_r_s[e] if flag == FLAG_RD else eff_r_t[e])
             fadd = surf * params[(P_FLOOR_GAP_S if flag == FLAG_RD else P_FLOOR_GAP_T) + e]
-            tx, ty, tz = decode_effector(e, G, P, fcorr, tgt_verts, tris, frames_t,
-                                         tgt_capj[:, 0], tgt_capj[:, 1], cap_r_t, capoff_t,
-                                         tgt_floor, limbs_t[:, 2], ncomp, ctype, cidx, plen, pseg,
-                                         seg_len_t, ref, rloc, vloc, vlen, coef, tau, lam,
-                                         flag != FLAG_RD, params[3], radd, fadd, effseg_t,
-                                         hseg, effseg_s[e, 3])
             # far from every component the performer's own limb directions: blend towards
-            # the copy pose as the performer's gap grows from far0 to far1 (of its height)
+            # the copy pose as the performer's gap grows from far0 to far1 (of its height);
+            # beyond far1 the decoded target has weight 0 and is not computed
             a = _far_weight(egap[e] * inv_hs, far0, far1)
+            tx, ty, tz = 0.0, 0.0, 0.0
+            if a > 0.0:
+                tx, ty, tz = decode_effector(e, G, P, fcorr, tgt_verts, tris, frames_t,
+                                             tgt_capj[:, 0], tgt_capj[:, 1], cap_r_t,
+                                             capoff_t, tgt_floor, limbs_t[:, 2], ncomp,
+                                             ctype, cidx, plen, pseg, seg_len_t, ref, rloc,
+                                             vloc, vlen,
+                                             coef, tau, lam, flag != FLAG_RD, params[3], radd,
+                                             fadd, effseg_t, hseg, effseg_s[e, 3], dpart)
             if a < 1.0:
                 tx = a * tx + (1.0 - a) * copyp[e, 0]
                 ty = a * ty + (1.0 - a) * copyp[e, 1]
@@ -313,6 +322,11 @@ def solve_frame(perf: Any, enc: Any, av: Any, pr: Any, do_encode: bool) -> None:
             # reach and penetration relaxation, alternated: an unreachable target is pulled
             # onto the reach sphere, which may put it inside the body, and so on
             reach = (l1 + l2) * (1.0 - 1e-9)
+            # each part's own clearance is kept once the performer touches nothing: from a
+            # smallest gap of 0.5 % of its height to 2 % (smoothly)
+            part_w = 0.0
+            if params[P_PER_PART] > 0.5:
+                part_w = 1.0 - _far_weight(egap[e] * inv_hs, _PART_G0, _PART_G1)
             # keep (part of) the performer's own clearance, so that a target decoded just
             # inside a curved torso is not snapped onto the surface (a false contact)
             for _ in range(3):
@@ -322,7 +336,7 @@ def solve_frame(perf: Any, enc: Any, av: Any, pr: Any, do_encode: bool) -> None:
                                        tgt_floor, ncomp, ctype, cidx, bounds_t, spheres_t, vnorm_t,
                                        nbr, sgap, mgap, egap, keep, hratio,
                                        flag != FLAG_MKM, params[P_PUSH_SOFT], seg_relax,
-                                       params[P_PER_PART] > 0.5)
+                                       part_w)
                 dx, dy, dz = tx - sx, ty - sy, tz - sz
                 dn = np.sqrt(dx * dx + dy * dy + dz * dz)
                 if dn <= reach:
