@@ -68,7 +68,7 @@ from typing import IO, Any
 
 import numpy as np
 
-from benchmarks.e2e_client import COLUMNS
+from benchmarks.e2e_client import CLIENT_KINDS, COLUMNS
 from benchmarks.e2e_nats import NatsServer, RelayProcess
 from benchmarks.e2e_procs import (  # noqa: F401  (re-exported for tests and tools)
     AVATARS,
@@ -86,6 +86,7 @@ from benchmarks.e2e_procs import (  # noqa: F401  (re-exported for tests and too
     udp_drops,
     write_config,
 )
+from benchmarks.e2e_sched import PRIORITY, REALTIME_MODES, normal_self, set_fifo, set_fifo_self
 from benchmarks.stats import summary_us, table
 
 #: the issue's goal
@@ -186,6 +187,7 @@ def analyse(rows: np.ndarray, streams: Sequence[str], subscribed: Sequence[str],
     in_server = split(m[:, _C["t_send"]] - m[:, _C["t_ingest"]])
     to_client = split(m[:, _C["t_recv"]] - m[:, _C["t_send"]])
     hop = summary_us((m[:, _C["t_recv"]] - m[:, _C["t_send"]]) * 1e9)
+    kernel = kernel_split(m)
     perf = m[m[:, _C["stream"]] == streams.index(f"performer:{PERFORMER}")] \
         if f"performer:{PERFORMER}" in streams else m[:0]
     retarget = split(perf[:, _C["t_retarget"]] - perf[:, _C["t_ingest"]])
@@ -204,7 +206,38 @@ def analyse(rows: np.ndarray, streams: Sequence[str], subscribed: Sequence[str],
         "send_to_recv_p50_us": hop["median_us"],
         "ingest_to_all_retargeted_mean_us": retarget[0],
         "ingest_to_all_retargeted_p99_us": retarget[1],
+        **kernel,
     }
+
+
+def kernel_split(m: np.ndarray) -> dict[str, float]:
+    """What the clients' kernel receive stamps (``t_kernel``, NaN when a client has none)
+    say about the received poses ``m`` (rows of :data:`COLUMNS`): the latency to the
+    client's socket (``kernel_p50_ms``/``kernel_p99_ms``, ``t_kernel - t_capture``), its
+    two sides ``send_to_kernel_*_us`` (the server's fan-out up to this client and the
+    loopback) and ``kernel_to_recv_*_us`` (the client process: waking up, the
+    connections it served first, the WebSocket parse), and ``fanout_span_*_us``: per frame,
+    the last client's ``t_kernel`` less the first's (how long the server's writes of one
+    frame took, seen from the receivers). All NaN without stamps."""
+    keys = ("kernel_p50_ms", "kernel_p99_ms", "send_to_kernel_p50_us",
+            "send_to_kernel_p99_us", "kernel_to_recv_p50_us", "kernel_to_recv_p99_us",
+            "fanout_span_p50_us", "fanout_span_p99_us")
+    k = m[np.isfinite(m[:, _C["t_kernel"]])] if m.size else m
+    if not k.shape[0]:
+        return dict.fromkeys(keys, math.nan)
+    tk = k[:, _C["t_kernel"]]
+    seqs, inv = np.unique(k[:, _C["seq"]], return_inverse=True)
+    lo = np.full(seqs.size, np.inf)
+    hi = np.full(seqs.size, -np.inf)
+    np.minimum.at(lo, inv, tk)
+    np.maximum.at(hi, inv, tk)
+
+    def pcts(a: np.ndarray, scale: float) -> list[float]:
+        return [float(np.percentile(a, 50)) * scale, float(np.percentile(a, 99)) * scale]
+
+    vals = (pcts(tk - k[:, _C["t_capture"]], 1e3) + pcts(tk - k[:, _C["t_send"]], 1e6)
+            + pcts(k[:, _C["t_recv"]] - tk, 1e6) + pcts(hi - lo, 1e6))
+    return dict(zip(keys, vals, strict=True))
 
 
 # ----------------------------------------------------------------------------- settings
@@ -218,35 +251,47 @@ class Setting:
     rate_hz: float = RATE_HZ
 
 
-def split_clients(n: int, targets: int, per_process: int) -> list[tuple[int, int]]:
+def split_clients(n: int, targets: int, per_process: int,
+                  min_processes: int = 1) -> list[tuple[int, int]]:
     """(target index, client count) per client process: ``n`` clients spread evenly over
-    ``targets`` endpoints (the server, or the relays), at most ``per_process`` each."""
+    ``targets`` endpoints (the server, or the relays), then over processes: at most
+    ``per_process`` each, and at least ``min_processes`` processes in all while there are
+    that many clients (the benchmark passes the usable CPUs: one process alone would leave
+    the other CPUs idle while it works through its connections)."""
     out = []
+    per_target = -(-max(1, min_processes) // targets)
     for t in range(targets):
         share = n // targets + (1 if t < n % targets else 0)
-        out += [(t, min(per_process, share - i)) for i in range(0, share, per_process)]
+        if share <= 0:
+            continue
+        k = max(-(-share // per_process), min(per_target, share))
+        out += [(t, share // k + (1 if i < share % k else 0)) for i in range(k)]
     return out
 
 
 def measure(server: ServerProcess, sender: Sender, setting: Setting, workdir: Path,
             avatars: Sequence[str], subscribe: Sequence[str] = (),
             clients_per_process: int = CLIENTS_PER_PROCESS,
-            bundle: bool = True, relays: Sequence[RelayProcess] = ()) -> dict[str, Any]:
+            bundle: bool = True, relays: Sequence[RelayProcess] = (),
+            client_kind: str = "lite", realtime: str = "none") -> dict[str, Any]:
     """Run one setting against a started server (its clients on ``relays`` when given);
-    returns its record."""
+    returns its record. With ``realtime = "all"`` the client processes run under
+    SCHED_FIFO (:mod:`benchmarks.e2e_sched`)."""
     n = setting.clients
     urls = [r.ws_url for r in relays] or [server.ws_url]
-    counts = split_clients(n, len(urls), clients_per_process)
+    counts = split_clients(n, len(urls), clients_per_process, usable_cpus())
     procs: list[ClientProcess] = []
     try:
         first = 0
         for k, (target, c) in enumerate(counts):
             procs.append(ClientProcess(urls[target], c, first,
                                        workdir / f"clients-{n}-{k}.npz", subscribe,
-                                       bundle))
+                                       bundle, client_kind))
             first += c
         for p in procs:
             p.wait_ready()
+            if realtime == "all":
+                set_fifo(p.pid, PRIORITY["client"])
         time.sleep(0.2)
         before = server.get("/metrics")
         load_before = os.getloadavg()[0] if hasattr(os, "getloadavg") else math.nan
@@ -299,6 +344,9 @@ def measure(server: ServerProcess, sender: Sender, setting: Setting, workdir: Pa
                                else -1)
     rec["client_cpu_pct"] = float(sum(pct(j) for j in range(1, 1 + len(procs))))
     rec["client_processes"] = len(procs)
+    rec["client_kind"] = client_kind
+    rec["realtime"] = realtime
+    rec["clients_per_process"] = clients_per_process
     rec["relays"] = len(relays)
     rec["relay_cpu_pct"] = float(sum(pct(j) for j in range(1 + len(procs), len(pids))))
     rec["relay_cpu_us_per_frame"] = rec["relay_cpu_pct"] / 100.0 * 1e6 / setting.rate_hz
@@ -311,6 +359,13 @@ def measure(server: ServerProcess, sender: Sender, setting: Setting, workdir: Pa
     return rec
 
 
+def usable_cpus() -> int:
+    """CPUs this process may run on."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
+
+
 def machine() -> dict[str, Any]:
     """What the numbers were measured on."""
     model = ""
@@ -321,7 +376,7 @@ def machine() -> dict[str, Any]:
                 break
     except OSError:
         pass
-    usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    usable = usable_cpus()
     import numba
     import websockets
 
@@ -347,7 +402,8 @@ def run(quick: bool = False, json_path: str | None = None, *,
         avatars: Sequence[str] = AVATARS, method: str = "egonorm",
         subscribe: Sequence[str] = (), rate_hz: float = RATE_HZ,
         keep_dir: str | None = None, bundle: bool = True, relays: int = 0,
-        stream: IO[str] | None = None) -> list[dict[str, Any]]:
+        client_kind: str = "lite", clients_per_process: int = CLIENTS_PER_PROCESS,
+        realtime: str = "none", stream: IO[str] | None = None) -> list[dict[str, Any]]:
     """Run the benchmark; returns (and with ``json_path`` writes) one record per setting.
 
     Args:
@@ -365,6 +421,14 @@ def run(quick: bool = False, json_path: str | None = None, *,
         relays: with K > 0, also start a local nats-server (``[cluster] nats`` in the
             server's configuration) and K ``egonorm relay`` processes, and measure each
             client count twice: clients on the server, then spread over the relays.
+        client_kind: ``lite`` (websockets' sans-I/O protocol in a selector loop, with
+            kernel receive stamps) or ``asyncio`` (websockets' asyncio client); see
+            :mod:`benchmarks.e2e_client`.
+        clients_per_process: connections per client process (at most; at least one process
+            per usable CPU).
+        realtime: ``none``; ``server``: the server (and relays, nats-server) under
+            SCHED_FIFO; ``all``: the client processes and the sender too (a diagnostic, see
+            :mod:`benchmarks.e2e_sched`; needs root).
         stream: where the report goes (default stdout).
     """
     import json
@@ -401,11 +465,22 @@ def run(quick: bool = False, json_path: str | None = None, *,
                 relay_procs = [RelayProcess(nats.url, work, i) for i in range(relays)]
                 print(f"e2e: nats-server pid {nats.pid} ({nats.url}), {relays} relay(s) "
                       f"ready: {', '.join(r.ws_url for r in relay_procs)}", file=out)
+            if realtime in ("server", "all"):
+                for pid in [server.pid, *(r.pid for r in relay_procs),
+                            *([nats.pid] if nats is not None and nats.pid else [])]:
+                    set_fifo(pid, PRIORITY["server"])
+            if realtime == "all":
+                set_fifo_self(PRIORITY["sender"])
+            if realtime != "none":
+                print(f"e2e: --realtime {realtime}: SCHED_FIFO for the "
+                      + ("server" if realtime == "server" else "server, clients and sender")
+                      + " (a diagnostic: they run ahead of every other job)", file=out)
             sender = Sender(server.udp)
             for n in counts:
                 for via in ([[], relay_procs] if relay_procs else [[]]):
                     rec = measure(server, sender, Setting(n, dur, rate_hz), work, avatars,
-                                  subscribe, bundle=bundle, relays=via)
+                                  subscribe, clients_per_process, bundle=bundle, relays=via,
+                                  client_kind=client_kind, realtime=realtime)
                     rec["bundle"] = bundle
                     rec.update({"machine_" + k: v for k, v in info.items()})
                     records.append(rec)
@@ -414,6 +489,8 @@ def run(quick: bool = False, json_path: str | None = None, *,
                           f"{rec['drops']} drops", file=out, flush=True)
                     time.sleep(0.5)
         finally:
+            if realtime == "all":
+                normal_self()
             if sender is not None:
                 sender.close()
             for r in relay_procs:
@@ -453,7 +530,7 @@ def derive(records: list[dict[str, Any]]) -> None:
 def _report(records: list[dict[str, Any]], out: IO[str]) -> None:
     print(table(records, [
         ("clients", "clients", "d"), ("relays", "relays", "d"), ("avatars", "avatars", "d"),
-        ("rate_hz", "Hz", ".0f"),
+        ("rate_hz", "Hz", ".0f"), ("client_processes", "client procs", "d"),
         ("p50_ms", "p50 ms", ".2f"), ("p99_ms", "p99 ms", ".2f"), ("max_ms", "max ms", ".2f"),
         ("sent", "sent", "d"), ("received_min", "recv min", ".0f"),
         ("received_mean", "recv mean", ".1f"), ("drops", "drops", "d"),
@@ -472,6 +549,20 @@ def _report(records: list[dict[str, Any]], out: IO[str]) -> None:
         ("stage_retarget_mean_us", "m:retarget", ".0f"),
         ("stage_send_mean_us", "m:send", ".0f"), ("stage_total_mean_us", "m:total", ".0f"),
     ]), file=out)
+    stamped = [r for r in records if math.isfinite(r.get("kernel_p99_ms", math.nan))]
+    if stamped:
+        print("\nat the clients' sockets (kernel receive stamps, t_kernel; the latency above "
+              "and the goal use the application receive time t_recv; us unless ms):",
+              file=out)
+        print(table(stamped, [
+            ("clients", "clients", "d"), ("relays", "relays", "d"),
+            ("kernel_p50_ms", "kernel p50 ms", ".2f"), ("kernel_p99_ms", "kernel p99 ms", ".2f"),
+            ("send_to_kernel_p50_us", "send->kernel p50", ".0f"),
+            ("send_to_kernel_p99_us", "send->kernel p99", ".0f"),
+            ("kernel_to_recv_p50_us", "kernel->recv p50", ".0f"),
+            ("kernel_to_recv_p99_us", "kernel->recv p99", ".0f"),
+            ("fanout_span_p50_us", "fan-out span p50", ".0f"),
+            ("fanout_span_p99_us", "fan-out span p99", ".0f")]), file=out)
     print("\ncontention and drops (server run-queue wait = runnable but waiting for a CPU, "
           "% of wall time):", file=out)
     print(table(records, [
@@ -522,10 +613,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--keep", metavar="DIR", help="keep config, logs and raw records here")
     p.add_argument("--relays", type=int, default=0, metavar="K",
                    help="also measure through a local nats-server and K relays")
+    p.add_argument("--client-kind", choices=CLIENT_KINDS, default="lite",
+                   help="the client implementation (benchmarks/e2e_client.py)")
+    p.add_argument("--clients-per-process", type=int, default=CLIENTS_PER_PROCESS,
+                   metavar="N", help="connections per client process (at most)")
+    p.add_argument("--realtime", choices=REALTIME_MODES, default="none",
+                   help="diagnostic: SCHED_FIFO for the server (and relays), or for all of "
+                        "the benchmark's processes (needs root)")
     a = p.parse_args(argv)
     run(a.quick, a.json, client_counts=a.clients, duration_s=a.duration, avatars=a.avatars,
         method=a.method, subscribe=a.subscribe, rate_hz=a.rate, keep_dir=a.keep,
-        bundle=not a.no_bundle, relays=a.relays)
+        bundle=not a.no_bundle, relays=a.relays, client_kind=a.client_kind,
+        clients_per_process=a.clients_per_process, realtime=a.realtime)
     return 0
 
 

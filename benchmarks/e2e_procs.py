@@ -32,8 +32,8 @@ PERFORMER = "p"
 RATE_HZ = 120.0
 #: unmeasured frames before each setting's measured ones [s]
 WARMUP_S = 0.5
-#: connections per client process
-CLIENTS_PER_PROCESS = 64
+#: connections per client process at most (and at least one process per usable CPU)
+CLIENTS_PER_PROCESS = 32
 
 
 def cpu_seconds(pid: int) -> float | None:
@@ -207,17 +207,20 @@ class ServerProcess:
 
 
 class ClientProcess:
-    """One :mod:`benchmarks.e2e_client` process holding ``count`` connections."""
+    """One :mod:`benchmarks.e2e_client` process holding ``count`` connections of ``kind``
+    (``lite`` or ``asyncio``)."""
 
     def __init__(self, url: str, count: int, first: int, out: Path,
-                 subscribe: Sequence[str] = (), bundle: bool = True) -> None:
+                 subscribe: Sequence[str] = (), bundle: bool = True,
+                 kind: str = "lite") -> None:
         self.out = out
         self.stderr_path = out.with_suffix(".stderr.txt")
         self._stderr = self.stderr_path.open("w")
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "benchmarks.e2e_client", "--url", url, "--clients",
              str(count), "--first", str(first), "--out", str(out),
-             "--subscribe", ",".join(subscribe)] + (["--bundle"] if bundle else []),
+             "--subscribe", ",".join(subscribe), "--kind", kind]
+            + (["--bundle"] if bundle else []),
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self._stderr, text=True,
             env=_child_env(), start_new_session=True)
         assert self.proc.stdout is not None

@@ -6,8 +6,9 @@ Rules of this module (message formats: :mod:`egonorm_server.protocol`):
   end (:meth:`Hub.flush`, the pipeline's frame-done hook). Each pose is encoded once; the
   frame gets one ``t_send`` (the time of the fan-out) appended to every pose, so all
   clients get the same bytes. Clients are grouped by what they receive (subscribed streams,
-  bundles or not): each group's message(s) and WebSocket frame(s) are built once, and the
-  per-client cost is the write.
+  bundles or not): each group's message(s) and WebSocket frame(s) are built once, joined
+  into one byte string, and the per-client cost is one ``transport.write`` of it (one
+  ``send`` system call) after a few attribute checks.
 - Every client has one slot per message key (a stream, or a bundle's streams) and one
   sender task. While its connection takes writes without waiting (buffer below
   ``write_limit``, nothing pending) the fan-out writes the prepared frame to the transport
@@ -34,7 +35,7 @@ from __future__ import annotations
 import asyncio
 import itertools
 import logging
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
 from websockets.asyncio.server import Server, ServerConnection, serve
@@ -92,6 +93,26 @@ class Message:
 
 
 @dataclass(slots=True)
+class Batch:
+    """What one client group gets of a frame.
+
+    Attributes:
+        items: (slot key, message) pairs, for the latest-wins slots.
+        wire: every message's WebSocket frame, concatenated (the fast path's one write).
+        poses: how many poses they carry.
+    """
+
+    items: list[tuple[object, Message]]
+    wire: bytes
+    poses: int
+
+    @classmethod
+    def of(cls, items: list[tuple[object, Message]]) -> Batch:
+        """The batch of these messages (their frames built here, once)."""
+        return cls(items, b"".join(m.frame() for _, m in items), sum(m.poses for _, m in items))
+
+
+@dataclass(slots=True)
 class _Entry:
     stream: str
     prefix: bytes  # complete message when ``final``, else waiting for the frame's t_send
@@ -134,11 +155,22 @@ class ClientSession:
         self._control: dict[str, bytes] = {}
         self._event = asyncio.Event()
         self.connection: ServerConnection | None = None
+        self._group: tuple[frozenset[str] | None, bool] = (None, False)
+        self._transport: asyncio.WriteTransport | None = None
+        self._high = 0
+
+    def attach(self, ws: ServerConnection) -> None:
+        """Serve this connection (its transport and write-buffer limit are kept for the
+        fan-out's fast path)."""
+        self.connection = ws
+        tr = ws.transport
+        self._transport = tr
+        self._high = int(tr.get_write_buffer_limits()[1])
 
     @property
     def group(self) -> tuple[frozenset[str] | None, bool]:
         """What decides the bytes this client gets (clients with equal groups share them)."""
-        return self.subscribed, self.bundle
+        return self._group
 
     @property
     def pending(self) -> int:
@@ -161,6 +193,7 @@ class ClientSession:
         self.subscribed = frozenset(streams)
         self.bundle = bundle
         self.max_fps = max_fps
+        self._group = (self.subscribed, bundle)
         self._slots.clear()
 
     def due(self, now: float) -> bool:
@@ -173,26 +206,20 @@ class ClientSession:
         self._next_due = max(self._next_due, now) + interval
         return True
 
-    def _can_write(self) -> bool:
-        ws = self.connection
-        if ws is None or self._control or self._slots:
-            return False
-        tr = ws.transport
-        return (ws.protocol.state is State.OPEN and not tr.is_closing()
-                and tr.get_write_buffer_size() < tr.get_write_buffer_limits()[1])
-
-    def deliver(self, messages: Sequence[tuple[object, Message]]) -> None:
-        """This frame's messages (key, message): written now on the fast path, else into
-        the slots for the sender task (latest wins per key)."""
-        if self._can_write():
-            ws = self.connection
-            assert ws is not None
-            tr = ws.transport
-            for _, m in messages:
-                tr.write(m.frame())
-                self.sent += m.poses
+    def deliver(self, batch: Batch) -> None:
+        """This frame's messages for the client's group: written now in one
+        ``transport.write`` while the connection is open and takes writes without waiting
+        (nothing pending, buffer below the limit), else into the slots for the sender task
+        (latest wins per key)."""
+        tr = self._transport
+        if (tr is not None and not self._slots and not self._control
+                and tr.get_write_buffer_size() < self._high and not tr.is_closing()
+                and self.connection is not None
+                and self.connection.protocol.state is State.OPEN):
+            tr.write(batch.wire)
+            self.sent += batch.poses
             return
-        for key, m in messages:
+        for key, m in batch.items:
             old = self._slots.pop(key, None)  # re-inserted at the end: oldest sent first
             if old is not None:
                 self.dropped += old.poses
@@ -303,19 +330,20 @@ class Hub:
                     listener(performer, everything)
                 except Exception:  # a broken listener must not stop the fan-out
                     log.exception("frame listener failed")
-        groups: dict[tuple[frozenset[str] | None, bool],
-                     list[tuple[object, Message]] | None] = {}
+        groups: dict[tuple[frozenset[str] | None, bool], Batch | None] = {}
         for c in self.clients:
-            if not c.due(now):
+            if c.max_fps is not None and not c.due(now):
                 c.decimated += len(poses) if c.subscribed is None else sum(
                     1 for s, _ in poses if s in c.subscribed)
                 continue
             key = c.group
-            msgs = groups.get(key)
-            if msgs is None:
-                msgs = groups[key] = self._messages(poses, *key)
-            if msgs:
-                c.deliver(msgs)
+            if key in groups:
+                batch = groups[key]
+            else:
+                msgs = self._messages(poses, *key)
+                batch = groups[key] = Batch.of(msgs) if msgs else None
+            if batch is not None:
+                c.deliver(batch)
         end = self.clock()
         stage = self.metrics.stage
         for e in entries:
@@ -344,7 +372,7 @@ class Hub:
             return
         session = ClientSession(next(self._ids), f"{remote[0]}:{remote[1]}" if remote else "?",
                                 self.metrics, self.clock)
-        session.connection = ws
+        session.attach(ws)
         sender: asyncio.Task[None] | None = None
         try:
             await ws.send(self.hello)

@@ -135,3 +135,17 @@ def test_short_real_run(tmp_path: Path) -> None:
     assert r["stage_retarget_n"] > 0 and r["stage_total_n"] > 0
     assert r["stage_retarget_mean_us"] > 0
     assert json.loads(json_path.read_text())[0]["sent"] == r["sent"]
+
+
+def test_split_clients_over_targets_and_processes() -> None:
+    split = e2e.split_clients
+    assert split(1, 1, 32, 2) == [(0, 1)]
+    assert split(32, 1, 32, 2) == [(0, 16), (0, 16)]  # one process per CPU
+    assert split(128, 1, 32, 2) == [(0, 32)] * 4      # at most 32 per process
+    assert split(33, 1, 32, 1) == [(0, 17), (0, 16)]
+    assert split(3, 2, 32, 2) == [(0, 2), (1, 1)]
+    for n, targets, per, cpus in [(1, 1, 32, 2), (100, 3, 16, 4), (7, 2, 2, 8), (256, 2, 32, 2)]:
+        got = split(n, targets, per, cpus)
+        assert sum(c for _, c in got) == n and all(0 < c <= per for _, c in got)
+        assert len(got) >= min(n, cpus)
+        assert sorted({t for t, _ in got}) == list(range(min(n, targets)))
