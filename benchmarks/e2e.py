@@ -10,9 +10,11 @@ process:
   ogre, longarms, giant, method ``egonorm``), WebSocket + HTTP on an ephemeral port. It is
   started once and serves every setting;
 - the **clients**: :mod:`benchmarks.e2e_client` processes (at most
-  :data:`CLIENTS_PER_PROCESS` connections each, one asyncio loop per process), so they share
-  neither the server's event loop nor its CPU accounting. Every client receives every
-  stream (the 4 avatars and ``performer:p``), as the browser viewer does by default;
+  :data:`CLIENTS_PER_PROCESS` connections each and at least one process per usable CPU;
+  websockets' protocol in one selector loop per process, or its asyncio client with
+  ``client_kind="asyncio"``), so they share neither the server's event loop nor its CPU
+  accounting. Every client receives every stream (the 4 avatars and ``performer:p``), as
+  the browser viewer does by default, and decodes every message;
 - the **sender**: this process, emitting native msgpack frames (``encode_frame``) at
   120 Hz paced on ``time.monotonic``. The frame's ``t`` field is patched with
   ``time.monotonic()`` immediately before ``sendto``, and the server copies it into every
@@ -22,7 +24,8 @@ Scheduling: the server and each client process are started in a session of their
 (``start_new_session``), as a service and remote viewers would be. With Linux's autogroup
 scheduling (``/proc/sys/kernel/sched_autogroup_enabled``) CPU time is shared between
 sessions first, so this keeps the benchmark's own processes from competing inside one
-share, and it is also why ``nice`` cannot put them ahead of other sessions' jobs.
+share, and it is also why ``nice`` cannot put them ahead of other sessions' jobs;
+``realtime`` (:mod:`benchmarks.e2e_sched`) can, as a diagnostic.
 
 Clock: on Linux ``time.monotonic()`` is ``CLOCK_MONOTONIC``, a single system-wide clock, so
 the clients' receive time minus the sender's ``t_capture`` is a true latency across
@@ -32,7 +35,10 @@ holds on one machine; across hosts these numbers would be meaningless.
 Per setting (a client count) the sender first sends :data:`WARMUP_S` of frames that are not
 measured, then ``duration`` seconds of measured frames (a contiguous range of sequence
 numbers); then every client drains until it has the last frame on every stream. Reported:
-latency of every received pose of the measured frames (p50 / p99 / max), frames sent,
+latency of every received pose of the measured frames (p50 / p99 / max; ``t_recv -
+t_capture``, the client application's receive time: the goal is judged on it), the same
+to the client's socket (``t_kernel - t_capture``, the kernel's receive stamp, with the
+light client) and its split into the server's fan-out and the client process, frames sent,
 frames received per client (per stream, min and mean), drops (a measured frame a client
 never received on a stream; total, and for the clients that keep up), the server's CPU
 (process CPU time / wall time over the measured window; 100 % = one core), the clients' CPU,
@@ -47,8 +53,8 @@ time the server's event-loop thread was runnable but waited for a CPU (other pro
 from the server writing a pose to the client receiving it (``t_recv - t_send``) is at most
 one frame period (1/rate), i.e. it consumes poses as fast as they come (occasional stalls
 allowed). Its drops are the server's doing. The issue's goal is p99 <= 2 ms with 32
-clients and no drops for clients that keep up; it is reported, never asserted: this
-benchmark never fails on a number.
+clients and <= 4 ms with 128 (:data:`GOALS`), and no drops for clients that keep up; it is
+reported, never asserted: this benchmark never fails on a number.
 """
 
 from __future__ import annotations
@@ -89,8 +95,8 @@ from benchmarks.e2e_procs import (  # noqa: F401  (re-exported for tests and too
 from benchmarks.e2e_sched import PRIORITY, REALTIME_MODES, normal_self, set_fifo, set_fifo_self
 from benchmarks.stats import summary_us, table
 
-#: the issue's goal
-GOAL_CLIENTS, GOAL_P99_MS = 32, 2.0
+#: the issue's goal: clients -> p99 [ms] (and no drops for clients that keep up)
+GOALS: dict[int, float] = {32: 2.0, 128: 4.0}
 STAGES: tuple[str, ...] = ("decode", "queue", "retarget", "send", "total")
 
 _C = {name: i for i, name in enumerate(COLUMNS)}
@@ -588,13 +594,16 @@ def _report(records: list[dict[str, Any]], out: IO[str]) -> None:
             ("send_to_recv_p99_us", "relayed p99 us", ".0f"),
             ("nats_hop_p50_ms", "hop p50 ms", ".2f"), ("nats_hop_p99_ms", "hop p99 ms", ".2f"),
             ("relay_cpu_pct", "relays CPU%", ".0f"), ("drops", "drops", "d")]), file=out)
-    goal = [r for r in records if r["clients"] == GOAL_CLIENTS and not r.get("relays")]
-    for r in goal:
-        ok = r["p99_ms"] <= GOAL_P99_MS and r["drops_kept_up"] == 0
-        print(f"\ngoal ({GOAL_CLIENTS} clients: p99 <= {GOAL_P99_MS:g} ms, no drops for clients "
+    for r in records:
+        limit = GOALS.get(r["clients"])
+        if limit is None or r.get("relays"):
+            continue
+        ok = r["p99_ms"] <= limit and r["drops_kept_up"] == 0
+        print(f"\ngoal ({r['clients']} clients: p99 <= {limit:g} ms, no drops for clients "
               f"that keep up): {'met' if ok else 'NOT met'} (p99 {r['p99_ms']:.2f} ms, "
               f"{r['drops_kept_up']} drops among {r['clients_kept_up']} clients that kept up, "
-              f"{r['drops']} drops in all)", file=out)
+              f"{r['drops']} drops in all; to the clients' sockets p99 "
+              f"{r.get('kernel_p99_ms', math.nan):.2f} ms)", file=out)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
