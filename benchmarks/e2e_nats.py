@@ -112,7 +112,8 @@ class RelayProcess:
         self._stderr = self.stderr_path.open("w")
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "egonorm_cli", "relay", "--nats", nats_url,
-             "--listen", "127.0.0.1:0", "--log-level", "warning"], stdout=subprocess.PIPE,
+             "--listen", "127.0.0.1:0", "--max-clients", "1024", "--log-level", "warning"],
+            stdout=subprocess.PIPE,
             stderr=self._stderr, stdin=subprocess.DEVNULL, text=True, env=_child_env(),
             start_new_session=True)
         assert self.proc.stdout is not None

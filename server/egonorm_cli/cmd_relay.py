@@ -26,6 +26,8 @@ from egonorm_cli.cmd_serve import HOST_ENV, PORT_ENV
 NAME = "relay"
 HELP = "serve WebSocket clients from a server's NATS feed (scale-out)"
 DEFAULT_LISTEN = "127.0.0.1:8766"
+DEFAULT_MAX_CLIENTS = 64
+MAX_CLIENTS_LIMIT = 100_000
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -38,6 +40,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--prefix", default=DEFAULT_PREFIX,
                    help=f"NATS subject prefix, the server's [cluster] subject_prefix "
                         f"(default {DEFAULT_PREFIX})")
+    p.add_argument("--max-clients", type=int, default=DEFAULT_MAX_CLIENTS, metavar="N",
+                   help=f"WebSocket clients served at once, more are refused (default "
+                        f"{DEFAULT_MAX_CLIENTS}, as the server's max_clients)")
     p.add_argument("--token", default=None,
                    help=f"client token (default ${TOKEN_ENV}); required off loopback")
     p.add_argument("--log-level", default="info",
@@ -67,6 +72,9 @@ def resolve(args: argparse.Namespace) -> dict[str, object]:
             if not text.isdigit() or not 0 <= int(text) <= 65535:
                 raise UserError(f"${PORT_ENV}: expected a port number, got {text!r}")
             port = int(text)
+    if not 1 <= args.max_clients <= MAX_CLIENTS_LIMIT:
+        raise UserError(f"--max-clients: expected 1..{MAX_CLIENTS_LIMIT}, got "
+                        f"{args.max_clients}")
     token = args.token or os.environ.get(TOKEN_ENV) or None
     if token is not None and len(token) < MIN_TOKEN_LENGTH:
         raise UserError(f"--token: expected at least {MIN_TOKEN_LENGTH} characters")
@@ -74,7 +82,7 @@ def resolve(args: argparse.Namespace) -> dict[str, object]:
         raise UserError(f"--listen: {host!r} is not a loopback address, so a token is "
                         f"required: --token or ${TOKEN_ENV}")
     return {"url": args.nats, "host": host, "port": port, "prefix": args.prefix,
-            "token": token}
+            "token": token, "max_clients": args.max_clients}
 
 
 async def relay(options: dict[str, object]) -> int:

@@ -61,6 +61,7 @@ class Relay:
         max_message_bytes: largest message a client may send.
         pending_frames: frames nats-py may hold for this relay before it discards.
         reconnect_wait_s: seconds between NATS connection attempts.
+        max_clients: WebSocket clients served at once (more are refused, as by the server).
         clock: monotonic seconds.
     """
 
@@ -68,7 +69,8 @@ class Relay:
                  prefix: str = "egonorm", token: str | None = None,
                  web_root: Path | None = None, allowed_origins: tuple[str, ...] = (),
                  max_message_bytes: int = 65536, pending_frames: int = 64,
-                 reconnect_wait_s: float = 0.5, clock: Clock = time.monotonic) -> None:
+                 reconnect_wait_s: float = 0.5, max_clients: int = 64,
+                 clock: Clock = time.monotonic) -> None:
         from .config import ServerConfig
 
         self.url, self.prefix = url, prefix
@@ -81,7 +83,7 @@ class Relay:
         self.reconnect_wait_s = reconnect_wait_s
         self.clock = clock
         self.metrics = Metrics()
-        self.hub = Hub(self.metrics, clock)
+        self.hub = Hub(self.metrics, clock, max_clients=max_clients)
         self.hub.on_connect = self._greet
         self.stale = True
         self.frames = 0
@@ -101,7 +103,9 @@ class Relay:
                                  host=self.host, ws_token=self.token,
                                  control_token=secrets.token_hex(16),
                                  control_loopback_only=True,
-                                 allowed_origins=self.allowed_origins)
+                                 allowed_origins=self.allowed_origins,
+                                 max_clients=self.hub.max_clients,
+                                 clients=lambda: len(self.hub.clients))
         self.server = await start_server(self.hub, self.host, self.port,
                                          self.max_message_bytes, self._process_request)
         self.port = int(next(iter(self.server.sockets)).getsockname()[1])

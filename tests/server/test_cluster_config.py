@@ -69,6 +69,9 @@ def test_relay_options(monkeypatch: pytest.MonkeyPatch) -> None:
     o = cmd_relay.resolve(_relay_args("--nats", "nats://127.0.0.1:4222"))
     assert (o["host"], o["port"], o["prefix"], o["token"]) == ("127.0.0.1", 8766, "egonorm",
                                                                 None)
+    assert o["max_clients"] == 64
+    assert cmd_relay.resolve(_relay_args("--nats", "nats://x:1", "--max-clients",
+                                         "1024"))["max_clients"] == 1024
     o = cmd_relay.resolve(_relay_args("--nats", "nats://x:1", "--listen", "[::1]:0"))
     assert (o["host"], o["port"]) == ("::1", 0)
     monkeypatch.setenv("EGONORM_PORT", "9001")
@@ -85,6 +88,7 @@ def test_relay_options(monkeypatch: pytest.MonkeyPatch) -> None:
     (["--nats", "nats://x:1", "--listen", "0.0.0.0:8766"], "token"),
     (["--nats", "nats://x:1", "--token", "short"], "--token"),
     (["--nats", "nats://x:1", "--prefix", "a..b"], "--prefix"),
+    (["--nats", "nats://x:1", "--max-clients", "0"], "--max-clients: expected 1..100000"),
 ])
 def test_relay_bad_options(argv: list[str], fragment: str,
                            monkeypatch: pytest.MonkeyPatch) -> None:
