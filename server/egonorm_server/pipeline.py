@@ -102,6 +102,15 @@ def pose_is_finite(pose: StreamPose) -> bool:
                          pose.world_positions))
 
 
+def poses_are_finite(poses: Sequence[StreamPose]) -> bool:
+    """Whether every pose is :func:`pose_is_finite`, checked at once: one concatenation and
+    two reductions for the whole frame instead of eight numpy calls per pose."""
+    flat = np.concatenate([a for p in poses for a in (p.rotations, p.translations,
+                                                      p.world_rotations, p.world_positions)],
+                          axis=None) if poses else np.zeros(0)
+    return not flat.size or bool(-_F32_MAX < float(flat.min()) and float(flat.max()) < _F32_MAX)
+
+
 def performer_stream(name: str) -> str:
     """The stream name of a performer's own pose."""
     return PERFORMER_PREFIX + name
@@ -354,7 +363,7 @@ class Pipeline:
                 log.warning("performer %s: %s", rt.name, e)
                 continue
             m.stage.observe(self.clock() - t0, "retarget")
-            if not all(map(pose_is_finite, poses)):  # never a NaN/inf to a client or output
+            if not poses_are_finite(poses):  # never a NaN/inf to a client or output
                 m.frames_dropped.inc("nonfinite_pose")
                 continue
             rt.last_frame, rt.last_seq = frame, seq

@@ -226,3 +226,25 @@ def test_replace_takes_effect_on_the_next_frame(performer: Character,
         motion.rotations[50], motion.translations[50])
     np.testing.assert_array_equal(b.rotations, ref_new.rotations)
     assert not np.allclose(a.rotations, b.rotations)
+
+
+def test_poses_are_finite_agrees_with_the_per_pose_check() -> None:
+    rng = np.random.default_rng(7)
+    f32max = float(np.finfo(np.float32).max)
+
+    def pose(j: int) -> StreamPose:
+        return StreamPose("s", 0, None, 0.0, 0.0, rng.normal(size=(j, 4)),
+                          rng.normal(size=(j, 3)), rng.normal(size=(j, 4)),
+                          rng.normal(size=(j, 3)) * 100)
+
+    assert pl.poses_are_finite([])
+    assert pl.poses_are_finite([pose(0)])
+    for bad in (np.nan, np.inf, -np.inf, 4e38, -4e38, f32max, 3.0e38, -1.0):
+        for trial in range(12):
+            poses = [pose(int(rng.integers(1, 40))) for _ in range(int(rng.integers(1, 6)))]
+            if trial % 2:
+                k = int(rng.integers(len(poses)))
+                arr = (poses[k].rotations, poses[k].translations, poses[k].world_rotations,
+                       poses[k].world_positions)[int(rng.integers(4))]
+                arr.flat[int(rng.integers(arr.size))] = bad
+            assert pl.poses_are_finite(poses) == all(map(pl.pose_is_finite, poses))
