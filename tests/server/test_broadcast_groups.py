@@ -152,3 +152,40 @@ def test_subscribe_max_fps_validation(fps: object, ok: bool) -> None:
         assert kind == "subscribe" and sub == Subscribe(("a",), False, float(fps))  # type: ignore[arg-type]
     else:
         assert (kind, sub) == ("junk", None)
+
+
+def test_a_frame_is_one_write_per_client_in_the_order_of_the_streams(tmp_path: Path) -> None:
+    """Without bundles a client gets one WebSocket message per stream, all of a frame's in
+    one ``transport.write`` (counted by wrapping the real transport's write)."""
+    n = 5
+
+    async def main() -> tuple[list[dict[str, Any]], list[int]]:
+        app = await started(udp_config(tmp_path))
+        try:
+            async with await ws_connect(app.port) as ws:
+                await subscribe(ws)
+                await wait_for(lambda: any(s.subscribed is not None for s in app.hub.clients))
+                session = next(iter(app.hub.clients))
+                tr = session._transport
+                assert tr is not None
+                real = tr.write
+                sizes: list[int] = []
+
+                def counted(data: bytes | bytearray | memoryview) -> None:
+                    sizes.append(len(data))
+                    real(data)
+
+                tr.write = counted  # type: ignore[method-assign]
+                got = []
+                for f in range(n):
+                    send(app, f)
+                    got += [msgpack.unpackb(await raw(ws)) for _ in STREAMS]
+                return got, list(sizes)  # before the closing handshake's own write
+        finally:
+            await app.stop()
+
+    got, sizes = run(main())
+    assert [m["avatar"] for m in got] == STREAMS * n
+    assert [m["seq"] for m in got] == [f + 1 for f in range(n) for _ in STREAMS]
+    assert len(sizes) == n, sizes  # one write per frame, carrying the 3 messages
+    assert all(size > 3 * 1000 for size in sizes)
