@@ -7,6 +7,7 @@ rows from the same server. No time bound is asserted."""
 from __future__ import annotations
 
 import math
+import os
 import subprocess
 import sys
 import threading
@@ -190,11 +191,15 @@ def test_kernel_split_of_synthetic_records() -> None:
 def test_realtime_diagnostic_sets_fifo_on_every_thread_or_says_why() -> None:
     from benchmarks import e2e_sched
 
+    if not Path(f"/proc/{os.getpid()}/task").is_dir():
+        pytest.skip("no /proc/<pid>/task here (Linux only)")
     proc = subprocess.Popen([sys.executable, "-c", "import threading, time\n"
                              "threading.Thread(target=time.sleep, args=(60,)).start()\n"
                              "time.sleep(60)"])
     try:
-        time.sleep(0.5)  # let it start its thread (nothing is timed)
+        end = time.monotonic() + 60  # until it runs its second thread (nothing is timed)
+        while len(os.listdir(f"/proc/{proc.pid}/task")) < 2 and time.monotonic() < end:
+            time.sleep(0.05)
         try:
             changed = e2e_sched.set_fifo(proc.pid, 1)
         except RuntimeError as e:
