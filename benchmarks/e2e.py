@@ -471,10 +471,15 @@ def main(argv: Sequence[str] | None = None) -> int:
                    help="diagnostic: SCHED_FIFO for the server (and relays), or for all of "
                         "the benchmark's processes (needs root)")
     a = p.parse_args(argv)
-    run(a.quick, a.json, client_counts=a.clients, duration_s=a.duration, avatars=a.avatars,
-        method=a.method, subscribe=a.subscribe, rate_hz=a.rate, keep_dir=a.keep,
-        bundle=not a.no_bundle, relays=a.relays, client_kind=a.client_kind,
-        clients_per_process=a.clients_per_process, realtime=a.realtime)
+    try:
+        run(a.quick, a.json, client_counts=a.clients, duration_s=a.duration,
+            avatars=a.avatars, method=a.method, subscribe=a.subscribe, rate_hz=a.rate,
+            keep_dir=a.keep, bundle=not a.no_bundle, relays=a.relays,
+            client_kind=a.client_kind, clients_per_process=a.clients_per_process,
+            realtime=a.realtime)
+    except RuntimeError as e:  # a process that did not start, or --realtime not permitted
+        print(f"python -m benchmarks.e2e: error: {e}", file=sys.stderr)
+        return 2
     return 0
 
 
