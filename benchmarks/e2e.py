@@ -10,9 +10,11 @@ process:
   ogre, longarms, giant, method ``egonorm``), WebSocket + HTTP on an ephemeral port. It is
   started once and serves every setting;
 - the **clients**: :mod:`benchmarks.e2e_client` processes (at most
-  :data:`CLIENTS_PER_PROCESS` connections each, one asyncio loop per process), so they share
-  neither the server's event loop nor its CPU accounting. Every client receives every
-  stream (the 4 avatars and ``performer:p``), as the browser viewer does by default;
+  :data:`CLIENTS_PER_PROCESS` connections each and at least one process per usable CPU;
+  websockets' protocol in one selector loop per process, or its asyncio client with
+  ``client_kind="asyncio"``), so they share neither the server's event loop nor its CPU
+  accounting. Every client receives every stream (the 4 avatars and ``performer:p``), as
+  the browser viewer does by default, and decodes every message;
 - the **sender**: this process, emitting native msgpack frames (``encode_frame``) at
   120 Hz paced on ``time.monotonic``. The frame's ``t`` field is patched with
   ``time.monotonic()`` immediately before ``sendto``, and the server copies it into every
@@ -22,7 +24,8 @@ Scheduling: the server and each client process are started in a session of their
 (``start_new_session``), as a service and remote viewers would be. With Linux's autogroup
 scheduling (``/proc/sys/kernel/sched_autogroup_enabled``) CPU time is shared between
 sessions first, so this keeps the benchmark's own processes from competing inside one
-share, and it is also why ``nice`` cannot put them ahead of other sessions' jobs.
+share, and it is also why ``nice`` cannot put them ahead of other sessions' jobs;
+``realtime`` (:mod:`benchmarks.e2e_sched`) can, as a diagnostic.
 
 Clock: on Linux ``time.monotonic()`` is ``CLOCK_MONOTONIC``, a single system-wide clock, so
 the clients' receive time minus the sender's ``t_capture`` is a true latency across
@@ -32,7 +35,10 @@ holds on one machine; across hosts these numbers would be meaningless.
 Per setting (a client count) the sender first sends :data:`WARMUP_S` of frames that are not
 measured, then ``duration`` seconds of measured frames (a contiguous range of sequence
 numbers); then every client drains until it has the last frame on every stream. Reported:
-latency of every received pose of the measured frames (p50 / p99 / max), frames sent,
+latency of every received pose of the measured frames (p50 / p99 / max; ``t_recv -
+t_capture``, the client application's receive time: the goal is judged on it), the same
+to the client's socket (``t_kernel - t_capture``, the kernel's receive stamp, with the
+light client) and its split into the server's fan-out and the client process, frames sent,
 frames received per client (per stream, min and mean), drops (a measured frame a client
 never received on a stream; total, and for the clients that keep up), the server's CPU
 (process CPU time / wall time over the measured window; 100 % = one core), the clients' CPU,
@@ -47,8 +53,8 @@ time the server's event-loop thread was runnable but waited for a CPU (other pro
 from the server writing a pose to the client receiving it (``t_recv - t_send``) is at most
 one frame period (1/rate), i.e. it consumes poses as fast as they come (occasional stalls
 allowed). Its drops are the server's doing. The issue's goal is p99 <= 2 ms with 32
-clients and no drops for clients that keep up; it is reported, never asserted: this
-benchmark never fails on a number.
+clients and <= 4 ms with 128 (:data:`GOALS`), and no drops for clients that keep up; it is
+reported, never asserted: this benchmark never fails on a number.
 """
 
 from __future__ import annotations
@@ -57,7 +63,6 @@ import argparse
 import math
 import os
 import platform
-import re
 import sys
 import tempfile
 import time
@@ -68,7 +73,15 @@ from typing import IO, Any
 
 import numpy as np
 
-from benchmarks.e2e_client import COLUMNS
+from benchmarks.e2e_analysis import (  # noqa: F401  (re-exported for tests and tools)
+    STAGES,
+    analyse,
+    derive,
+    kernel_split,
+    metrics_delta,
+    parse_metrics,
+)
+from benchmarks.e2e_client import CLIENT_KINDS
 from benchmarks.e2e_nats import NatsServer, RelayProcess
 from benchmarks.e2e_procs import (  # noqa: F401  (re-exported for tests and tools)
     AVATARS,
@@ -86,125 +99,12 @@ from benchmarks.e2e_procs import (  # noqa: F401  (re-exported for tests and too
     udp_drops,
     write_config,
 )
-from benchmarks.stats import summary_us, table
+from benchmarks.e2e_sched import PRIORITY, REALTIME_MODES, normal_self, set_fifo, set_fifo_self
+from benchmarks.stats import table
 
-#: the issue's goal
-GOAL_CLIENTS, GOAL_P99_MS = 32, 2.0
-STAGES: tuple[str, ...] = ("decode", "queue", "retarget", "send", "total")
+#: the issue's goal: clients -> p99 [ms] (and no drops for clients that keep up)
+GOALS: dict[int, float] = {32: 2.0, 128: 4.0}
 
-_C = {name: i for i, name in enumerate(COLUMNS)}
-
-
-# ----------------------------------------------------------------------------- metrics
-
-_SAMPLE = re.compile(r'^(egonorm_[a-z_]+)(?:\{([^}]*)\})? (\S+)$')
-
-
-def parse_metrics(text: str) -> dict[tuple[str, tuple[tuple[str, str], ...]], float]:
-    """The ``egonorm_*`` samples of a Prometheus text page: (name, labels) -> value."""
-    out: dict[tuple[str, tuple[tuple[str, str], ...]], float] = {}
-    for line in text.splitlines():
-        m = _SAMPLE.match(line)
-        if not m:
-            continue
-        labels = tuple(sorted(re.findall(r'(\w+)="([^"]*)"', m.group(2) or "")))
-        out[(m.group(1), labels)] = float(m.group(3).replace("+Inf", "inf"))
-    return out
-
-
-def metrics_delta(before: str, after: str) -> dict[str, float]:
-    """Per-stage count, mean and histogram p99 (an upper bound: the first bucket edge that
-    holds 99 % of the observations) [us], and drop counts by reason, between two scrapes of
-    ``/metrics``."""
-    a, b = parse_metrics(before), parse_metrics(after)
-
-    def d(key: tuple[str, tuple[tuple[str, str], ...]]) -> float:
-        return b.get(key, 0.0) - a.get(key, 0.0)
-
-    def key(name: str, **labels: str) -> tuple[str, tuple[tuple[str, str], ...]]:
-        return name, tuple(sorted(labels.items()))
-
-    out: dict[str, float] = {}
-    for stage in STAGES:
-        n = d(key("egonorm_stage_seconds_count", stage=stage))
-        s = d(key("egonorm_stage_seconds_sum", stage=stage))
-        out[f"stage_{stage}_n"] = n
-        out[f"stage_{stage}_mean_us"] = s / n * 1e6 if n else math.nan
-        buckets = sorted((float(dict(lab)["le"]), d((name, lab))) for name, lab in b
-                         if name == "egonorm_stage_seconds_bucket"
-                         and dict(lab).get("stage") == stage)
-        out[f"stage_{stage}_p99_le_us"] = next(
-            (le * 1e6 for le, cum in buckets if n and cum >= 0.99 * n), math.nan)
-    for reason in ("superseded", "old_seq", "client_slow", "bad_frame"):
-        out[f"server_dropped_{reason}"] = d(key("egonorm_frames_dropped_total",
-                                                reason=reason))
-    return out
-
-
-# ----------------------------------------------------------------------------- analysis
-
-def analyse(rows: np.ndarray, streams: Sequence[str], subscribed: Sequence[str],
-            clients: int, first: int, last: int, rate_hz: float) -> dict[str, Any]:
-    """Latency and counts of the measured frames ``first..last`` (sequence numbers).
-
-    Definitions (per client ``c`` and subscribed stream ``s``): ``received(c, s)`` = distinct
-    measured sequence numbers received; a client's *received* = the mean of that over its
-    streams (frames per stream, so ``<= sent``); its *drops* = sum over streams of
-    ``sent - received(c, s)``; *gaps* = missing runs between consecutive received sequence
-    numbers. A client *keeps up* when the median of its ``t_recv - t_send`` is at most one
-    frame period. Latency = ``t_recv - t_capture`` of every received measured pose.
-    """
-    sent = last - first + 1
-    seq = rows[:, _C["seq"]]
-    m = rows[(seq >= first) & (seq <= last)]
-    lat_s = m[:, _C["t_recv"]] - m[:, _C["t_capture"]]
-    lat = summary_us(lat_s * 1e9)
-    sidx = [streams.index(s) for s in subscribed]
-    received, drops, gaps, dups, keeps = [], [], [], 0, []
-    period = 1.0 / rate_hz
-    for c in range(clients):
-        mc = m[m[:, _C["client"]] == c]
-        per_stream = []
-        for s in sidx:
-            q = np.sort(mc[mc[:, _C["stream"]] == s][:, _C["seq"]].astype(np.int64))
-            u = np.unique(q)
-            dups += int(q.size - u.size)
-            per_stream.append(int(u.size))
-            gaps.append(int(np.count_nonzero(np.diff(u) > 1)) if u.size else 0)
-        received.append(float(np.mean(per_stream)))
-        drops.append(int(sum(sent - n for n in per_stream)))
-        deliver = mc[:, _C["t_recv"]] - mc[:, _C["t_send"]]
-        keeps.append(bool(deliver.size) and float(np.median(deliver)) <= period)
-    keep = np.array(keeps, dtype=bool)
-    drops_a = np.array(drops, dtype=np.int64)
-
-    def split(a: np.ndarray) -> tuple[float, float]:
-        return (float(np.mean(a)) * 1e6, float(np.percentile(a, 99)) * 1e6) if a.size else (
-            math.nan, math.nan)
-
-    to_ingest = split(m[:, _C["t_ingest"]] - m[:, _C["t_capture"]])
-    in_server = split(m[:, _C["t_send"]] - m[:, _C["t_ingest"]])
-    to_client = split(m[:, _C["t_recv"]] - m[:, _C["t_send"]])
-    hop = summary_us((m[:, _C["t_recv"]] - m[:, _C["t_send"]]) * 1e9)
-    perf = m[m[:, _C["stream"]] == streams.index(f"performer:{PERFORMER}")] \
-        if f"performer:{PERFORMER}" in streams else m[:0]
-    retarget = split(perf[:, _C["t_retarget"]] - perf[:, _C["t_ingest"]])
-    return {
-        "poses": int(m.shape[0]), "p50_ms": lat["median_us"] / 1e3,
-        "p99_ms": lat["p99_us"] / 1e3, "max_ms": lat["max_us"] / 1e3,
-        "mean_ms": lat["mean_us"] / 1e3, "sent": sent,
-        "received_min": float(min(received)) if received else 0.0,
-        "received_mean": float(np.mean(received)) if received else 0.0,
-        "drops": int(drops_a.sum()), "drops_max_client": int(drops_a.max(initial=0)),
-        "gaps": int(sum(gaps)), "duplicates": dups,
-        "clients_kept_up": int(keep.sum()), "drops_kept_up": int(drops_a[keep].sum()),
-        "udp_to_ingest_mean_us": to_ingest[0], "udp_to_ingest_p99_us": to_ingest[1],
-        "ingest_to_send_mean_us": in_server[0], "ingest_to_send_p99_us": in_server[1],
-        "send_to_recv_mean_us": to_client[0], "send_to_recv_p99_us": to_client[1],
-        "send_to_recv_p50_us": hop["median_us"],
-        "ingest_to_all_retargeted_mean_us": retarget[0],
-        "ingest_to_all_retargeted_p99_us": retarget[1],
-    }
 
 
 # ----------------------------------------------------------------------------- settings
@@ -218,35 +118,47 @@ class Setting:
     rate_hz: float = RATE_HZ
 
 
-def split_clients(n: int, targets: int, per_process: int) -> list[tuple[int, int]]:
+def split_clients(n: int, targets: int, per_process: int,
+                  min_processes: int = 1) -> list[tuple[int, int]]:
     """(target index, client count) per client process: ``n`` clients spread evenly over
-    ``targets`` endpoints (the server, or the relays), at most ``per_process`` each."""
+    ``targets`` endpoints (the server, or the relays), then over processes: at most
+    ``per_process`` each, and at least ``min_processes`` processes in all while there are
+    that many clients (the benchmark passes the usable CPUs: one process alone would leave
+    the other CPUs idle while it works through its connections)."""
     out = []
+    per_target = -(-max(1, min_processes) // targets)
     for t in range(targets):
         share = n // targets + (1 if t < n % targets else 0)
-        out += [(t, min(per_process, share - i)) for i in range(0, share, per_process)]
+        if share <= 0:
+            continue
+        k = max(-(-share // per_process), min(per_target, share))
+        out += [(t, share // k + (1 if i < share % k else 0)) for i in range(k)]
     return out
 
 
 def measure(server: ServerProcess, sender: Sender, setting: Setting, workdir: Path,
             avatars: Sequence[str], subscribe: Sequence[str] = (),
             clients_per_process: int = CLIENTS_PER_PROCESS,
-            bundle: bool = True, relays: Sequence[RelayProcess] = ()) -> dict[str, Any]:
+            bundle: bool = True, relays: Sequence[RelayProcess] = (),
+            client_kind: str = "lite", realtime: str = "none") -> dict[str, Any]:
     """Run one setting against a started server (its clients on ``relays`` when given);
-    returns its record."""
+    returns its record. With ``realtime = "all"`` the client processes run under
+    SCHED_FIFO (:mod:`benchmarks.e2e_sched`)."""
     n = setting.clients
     urls = [r.ws_url for r in relays] or [server.ws_url]
-    counts = split_clients(n, len(urls), clients_per_process)
+    counts = split_clients(n, len(urls), clients_per_process, usable_cpus())
     procs: list[ClientProcess] = []
     try:
         first = 0
         for k, (target, c) in enumerate(counts):
             procs.append(ClientProcess(urls[target], c, first,
                                        workdir / f"clients-{n}-{k}.npz", subscribe,
-                                       bundle))
+                                       bundle, client_kind))
             first += c
         for p in procs:
             p.wait_ready()
+            if realtime == "all":
+                set_fifo(p.pid, PRIORITY["client"])
         time.sleep(0.2)
         before = server.get("/metrics")
         load_before = os.getloadavg()[0] if hasattr(os, "getloadavg") else math.nan
@@ -299,6 +211,9 @@ def measure(server: ServerProcess, sender: Sender, setting: Setting, workdir: Pa
                                else -1)
     rec["client_cpu_pct"] = float(sum(pct(j) for j in range(1, 1 + len(procs))))
     rec["client_processes"] = len(procs)
+    rec["client_kind"] = client_kind
+    rec["realtime"] = realtime
+    rec["clients_per_process"] = clients_per_process
     rec["relays"] = len(relays)
     rec["relay_cpu_pct"] = float(sum(pct(j) for j in range(1 + len(procs), len(pids))))
     rec["relay_cpu_us_per_frame"] = rec["relay_cpu_pct"] / 100.0 * 1e6 / setting.rate_hz
@@ -311,6 +226,13 @@ def measure(server: ServerProcess, sender: Sender, setting: Setting, workdir: Pa
     return rec
 
 
+def usable_cpus() -> int:
+    """CPUs this process may run on."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
+
+
 def machine() -> dict[str, Any]:
     """What the numbers were measured on."""
     model = ""
@@ -321,7 +243,7 @@ def machine() -> dict[str, Any]:
                 break
     except OSError:
         pass
-    usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    usable = usable_cpus()
     import numba
     import websockets
 
@@ -347,7 +269,8 @@ def run(quick: bool = False, json_path: str | None = None, *,
         avatars: Sequence[str] = AVATARS, method: str = "egonorm",
         subscribe: Sequence[str] = (), rate_hz: float = RATE_HZ,
         keep_dir: str | None = None, bundle: bool = True, relays: int = 0,
-        stream: IO[str] | None = None) -> list[dict[str, Any]]:
+        client_kind: str = "lite", clients_per_process: int = CLIENTS_PER_PROCESS,
+        realtime: str = "none", stream: IO[str] | None = None) -> list[dict[str, Any]]:
     """Run the benchmark; returns (and with ``json_path`` writes) one record per setting.
 
     Args:
@@ -365,6 +288,14 @@ def run(quick: bool = False, json_path: str | None = None, *,
         relays: with K > 0, also start a local nats-server (``[cluster] nats`` in the
             server's configuration) and K ``egonorm relay`` processes, and measure each
             client count twice: clients on the server, then spread over the relays.
+        client_kind: ``lite`` (websockets' sans-I/O protocol in a selector loop, with
+            kernel receive stamps) or ``asyncio`` (websockets' asyncio client); see
+            :mod:`benchmarks.e2e_client`.
+        clients_per_process: connections per client process (at most; at least one process
+            per usable CPU).
+        realtime: ``none``; ``server``: the server (and relays, nats-server) under
+            SCHED_FIFO; ``all``: the client processes and the sender too (a diagnostic, see
+            :mod:`benchmarks.e2e_sched`; needs root).
         stream: where the report goes (default stdout).
     """
     import json
@@ -401,11 +332,22 @@ def run(quick: bool = False, json_path: str | None = None, *,
                 relay_procs = [RelayProcess(nats.url, work, i) for i in range(relays)]
                 print(f"e2e: nats-server pid {nats.pid} ({nats.url}), {relays} relay(s) "
                       f"ready: {', '.join(r.ws_url for r in relay_procs)}", file=out)
+            if realtime in ("server", "all"):
+                for pid in [server.pid, *(r.pid for r in relay_procs),
+                            *([nats.pid] if nats is not None and nats.pid else [])]:
+                    set_fifo(pid, PRIORITY["server"])
+            if realtime == "all":
+                set_fifo_self(PRIORITY["sender"])
+            if realtime != "none":
+                print(f"e2e: --realtime {realtime}: SCHED_FIFO for the "
+                      + ("server" if realtime == "server" else "server, clients and sender")
+                      + " (a diagnostic: they run ahead of every other job)", file=out)
             sender = Sender(server.udp)
             for n in counts:
                 for via in ([[], relay_procs] if relay_procs else [[]]):
                     rec = measure(server, sender, Setting(n, dur, rate_hz), work, avatars,
-                                  subscribe, bundle=bundle, relays=via)
+                                  subscribe, clients_per_process, bundle=bundle, relays=via,
+                                  client_kind=client_kind, realtime=realtime)
                     rec["bundle"] = bundle
                     rec.update({"machine_" + k: v for k, v in info.items()})
                     records.append(rec)
@@ -414,6 +356,8 @@ def run(quick: bool = False, json_path: str | None = None, *,
                           f"{rec['drops']} drops", file=out, flush=True)
                     time.sleep(0.5)
         finally:
+            if realtime == "all":
+                normal_self()
             if sender is not None:
                 sender.close()
             for r in relay_procs:
@@ -430,30 +374,10 @@ def run(quick: bool = False, json_path: str | None = None, *,
     return records
 
 
-def derive(records: list[dict[str, Any]]) -> None:
-    """Add the fields that compare records of one run: ``server_cpu_us_per_client`` (the
-    server's CPU per frame above the 1-client direct record's, per further client) and
-    ``nats_hop_p50_ms`` / ``nats_hop_p99_ms`` (a relayed record's ``t_send`` -> receive
-    percentiles less the direct record's at the same client count: what NATS and the relay
-    add; NaN without a direct record)."""
-    direct = {r["clients"]: r for r in records if not r.get("relays")}
-    one = direct.get(1)
-    for r in records:
-        r["server_cpu_us_per_client"] = (
-            (r["server_cpu_us_per_frame"] - one["server_cpu_us_per_frame"]) / (r["clients"] - 1)
-            if one is not None and r["clients"] > 1 and not r.get("relays") else math.nan)
-        d = direct.get(r["clients"])
-        if r.get("relays") and d is not None:
-            r["nats_hop_p50_ms"] = (r["send_to_recv_p50_us"] - d["send_to_recv_p50_us"]) / 1e3
-            r["nats_hop_p99_ms"] = (r["send_to_recv_p99_us"] - d["send_to_recv_p99_us"]) / 1e3
-        else:
-            r["nats_hop_p50_ms"] = r["nats_hop_p99_ms"] = math.nan
-
-
 def _report(records: list[dict[str, Any]], out: IO[str]) -> None:
     print(table(records, [
         ("clients", "clients", "d"), ("relays", "relays", "d"), ("avatars", "avatars", "d"),
-        ("rate_hz", "Hz", ".0f"),
+        ("rate_hz", "Hz", ".0f"), ("client_processes", "client procs", "d"),
         ("p50_ms", "p50 ms", ".2f"), ("p99_ms", "p99 ms", ".2f"), ("max_ms", "max ms", ".2f"),
         ("sent", "sent", "d"), ("received_min", "recv min", ".0f"),
         ("received_mean", "recv mean", ".1f"), ("drops", "drops", "d"),
@@ -472,6 +396,20 @@ def _report(records: list[dict[str, Any]], out: IO[str]) -> None:
         ("stage_retarget_mean_us", "m:retarget", ".0f"),
         ("stage_send_mean_us", "m:send", ".0f"), ("stage_total_mean_us", "m:total", ".0f"),
     ]), file=out)
+    stamped = [r for r in records if math.isfinite(r.get("kernel_p99_ms", math.nan))]
+    if stamped:
+        print("\nat the clients' sockets (kernel receive stamps, t_kernel; the latency above "
+              "and the goal use the application receive time t_recv; us unless ms):",
+              file=out)
+        print(table(stamped, [
+            ("clients", "clients", "d"), ("relays", "relays", "d"),
+            ("kernel_p50_ms", "kernel p50 ms", ".2f"), ("kernel_p99_ms", "kernel p99 ms", ".2f"),
+            ("send_to_kernel_p50_us", "send->kernel p50", ".0f"),
+            ("send_to_kernel_p99_us", "send->kernel p99", ".0f"),
+            ("kernel_to_recv_p50_us", "kernel->recv p50", ".0f"),
+            ("kernel_to_recv_p99_us", "kernel->recv p99", ".0f"),
+            ("fanout_span_p50_us", "fan-out span p50", ".0f"),
+            ("fanout_span_p99_us", "fan-out span p99", ".0f")]), file=out)
     print("\ncontention and drops (server run-queue wait = runnable but waiting for a CPU, "
           "% of wall time):", file=out)
     print(table(records, [
@@ -497,13 +435,16 @@ def _report(records: list[dict[str, Any]], out: IO[str]) -> None:
             ("send_to_recv_p99_us", "relayed p99 us", ".0f"),
             ("nats_hop_p50_ms", "hop p50 ms", ".2f"), ("nats_hop_p99_ms", "hop p99 ms", ".2f"),
             ("relay_cpu_pct", "relays CPU%", ".0f"), ("drops", "drops", "d")]), file=out)
-    goal = [r for r in records if r["clients"] == GOAL_CLIENTS and not r.get("relays")]
-    for r in goal:
-        ok = r["p99_ms"] <= GOAL_P99_MS and r["drops_kept_up"] == 0
-        print(f"\ngoal ({GOAL_CLIENTS} clients: p99 <= {GOAL_P99_MS:g} ms, no drops for clients "
+    for r in records:
+        limit = GOALS.get(r["clients"])
+        if limit is None or r.get("relays"):
+            continue
+        ok = r["p99_ms"] <= limit and r["drops_kept_up"] == 0
+        print(f"\ngoal ({r['clients']} clients: p99 <= {limit:g} ms, no drops for clients "
               f"that keep up): {'met' if ok else 'NOT met'} (p99 {r['p99_ms']:.2f} ms, "
               f"{r['drops_kept_up']} drops among {r['clients_kept_up']} clients that kept up, "
-              f"{r['drops']} drops in all)", file=out)
+              f"{r['drops']} drops in all; to the clients' sockets p99 "
+              f"{r.get('kernel_p99_ms', math.nan):.2f} ms)", file=out)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -522,10 +463,23 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--keep", metavar="DIR", help="keep config, logs and raw records here")
     p.add_argument("--relays", type=int, default=0, metavar="K",
                    help="also measure through a local nats-server and K relays")
+    p.add_argument("--client-kind", choices=CLIENT_KINDS, default="lite",
+                   help="the client implementation (benchmarks/e2e_client.py)")
+    p.add_argument("--clients-per-process", type=int, default=CLIENTS_PER_PROCESS,
+                   metavar="N", help="connections per client process (at most)")
+    p.add_argument("--realtime", choices=REALTIME_MODES, default="none",
+                   help="diagnostic: SCHED_FIFO for the server (and relays), or for all of "
+                        "the benchmark's processes (needs root)")
     a = p.parse_args(argv)
-    run(a.quick, a.json, client_counts=a.clients, duration_s=a.duration, avatars=a.avatars,
-        method=a.method, subscribe=a.subscribe, rate_hz=a.rate, keep_dir=a.keep,
-        bundle=not a.no_bundle, relays=a.relays)
+    try:
+        run(a.quick, a.json, client_counts=a.clients, duration_s=a.duration,
+            avatars=a.avatars, method=a.method, subscribe=a.subscribe, rate_hz=a.rate,
+            keep_dir=a.keep, bundle=not a.no_bundle, relays=a.relays,
+            client_kind=a.client_kind, clients_per_process=a.clients_per_process,
+            realtime=a.realtime)
+    except RuntimeError as e:  # a process that did not start, or --realtime not permitted
+        print(f"python -m benchmarks.e2e: error: {e}", file=sys.stderr)
+        return 2
     return 0
 
 
