@@ -69,9 +69,9 @@ class MethodSettings:
         per_part_clearance: the penetration relaxation keeps the performer's clearance to
             each part (up to ``clearance_keep``) instead of capping every part's at the
             performer's smallest gap to anything, so a hand near one part is not let onto
-            another it was clear of; blended in as that smallest gap grows from 0.5 % to
-            2 % of the performer's height, so a hand touching one part is never pushed off
-            it by another.
+            another it was clear of. Off by default: it also pushes a hand touching one part
+            off it, away from another part it was near (crossed arms on the chest of a
+            short-armed avatar, docs/evaluation.md).
         hand_contact: each hand relates to the other hand's capsule (wrist to fingertips)
             as a component of its own, so that hands together stay together; off: the
             other hand is reached only through the other forearm's capsule.
@@ -102,7 +102,7 @@ class MethodSettings:
     target_relax: bool = True
     hand_contact: bool = True
     signed_capsules: bool = True
-    per_part_clearance: bool = True
+    per_part_clearance: bool = False
     filter_min_cutoff: float = 0.0
     filter_beta: float = 0.5
     filter_d_cutoff: float = 1.0

@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 from ._jit import njit
 from .body import place_vertices_into
 from .copy_pose import copy_pose_into
+from .decode import decode_effector
 from .egocentric import (
     COMP_CAP,
     COMP_FLOOR,
@@ -33,7 +34,6 @@ from .egocentric import (
     P_PUSH_SOFT,
     P_SEGMENT_RELAX,
     P_TARGET_RELAX,
-    decode_effector,
     encode_into,
     segments_into,
 )
@@ -54,10 +54,6 @@ from .quat import qrot_s
 
 #: a target closer than this to its allowed gap is left where it is [m]
 _PUSH_TOL = 1e-9
-#: per_part_clearance: the performer's smallest gap (fraction of its height) below which
-#: the old cap holds, and above which each part keeps its own clearance
-_PART_G0 = 0.005
-_PART_G1 = 0.02
 
 
 @njit
@@ -86,7 +82,7 @@ def _push_out(e: int, px: float, py: float, pz: float, r_e: float, je: int,
               spheres: NDArray[np.float64], vnormals: NDArray[np.float64],
               nbr: NDArray[np.int32], sgap: NDArray[np.float64], mgap: NDArray[np.float64],
               egap: NDArray[np.float64], keep: float, hratio: float, relative: bool,
-              soft: float, seg_relax: bool, per_part: float) -> tuple[float, float, float]:
+              soft: float, seg_relax: bool, per_part: bool) -> tuple[float, float, float]:
     """Move p out of what the avatar's body (mesh, off-chain capsules, floor) intrudes on
     beyond the performer's own gap to the same part; 3 passes.
 
@@ -95,10 +91,8 @@ def _push_out(e: int, px: float, py: float, pz: float, r_e: float, je: int,
     to the mesh), capped for the body by the performer's smallest gap to anything
     (``egap``, ``mgap``) clamped to [0, ``keep``] (a target is pushed out by at most the
     performer's clearance, and never further than ``keep`` [m]), capped at 0 for the floor,
-    and scaled by ``hratio`` (avatar / performer height); ``per_part`` in [0, 1] moves that
-    cap towards ``keep`` alone, so each part keeps the performer's clearance to that part
-    (the caller gives 0 where the performer touches something, so a push off one part does
-    not break a contact with another):
+    and scaled by ``hratio`` (avatar / performer height); with ``per_part`` the cap is
+    ``keep`` alone, so each part keeps the performer's clearance to that part:
     where the performer is 1 cm inside its own thigh, the avatar may be 1 cm x hratio inside
     its own, so the performer's own skeleton is reproduced exactly. With ``seg_relax``
     (the encoding's ``sgap`` then refers to the same point) the point kept out of a
@@ -110,10 +104,9 @@ def _push_out(e: int, px: float, py: float, pz: float, r_e: float, je: int,
     than allowed moves out by :func:`_soft_push` (``delta``, ``soft``) along the same
     direction, so the relaxation sets in smoothly (``soft`` = 0: onto the allowed gap).
     """
-    # the cap of the allowed gaps: the performer's smallest gap to anything, moving
-    # towards ``keep`` (each part its own gap) with the weight ``per_part``
-    g_keep = min(max(min(egap[e], mgap[e]), 0.0), keep)
-    g_keep += per_part * (keep - g_keep)
+    # the cap of the allowed gaps: the performer's smallest gap to anything, or with
+    # ``per_part`` each part's own gap up to ``keep``
+    g_keep = keep if per_part else min(max(min(egap[e], mgap[e]), 0.0), keep)
     sx_, sy_, sz_ = qrot_s(G[je, 0], G[je, 1], G[je, 2], G[je, 3],
                            effseg[e, 0], effseg[e, 1], effseg[e, 2])
     for _ in range(3):
@@ -322,11 +315,6 @@ def solve_frame(perf: Any, enc: Any, av: Any, pr: Any, do_encode: bool) -> None:
             # reach and penetration relaxation, alternated: an unreachable target is pulled
             # onto the reach sphere, which may put it inside the body, and so on
             reach = (l1 + l2) * (1.0 - 1e-9)
-            # each part's own clearance is kept once the performer touches nothing: from a
-            # smallest gap of 0.5 % of its height to 2 % (smoothly)
-            part_w = 0.0
-            if params[P_PER_PART] > 0.5:
-                part_w = 1.0 - _far_weight(egap[e] * inv_hs, _PART_G0, _PART_G1)
             # keep (part of) the performer's own clearance, so that a target decoded just
             # inside a curved torso is not snapped onto the surface (a false contact)
             for _ in range(3):
@@ -336,7 +324,7 @@ def solve_frame(perf: Any, enc: Any, av: Any, pr: Any, do_encode: bool) -> None:
                                        tgt_floor, ncomp, ctype, cidx, bounds_t, spheres_t, vnorm_t,
                                        nbr, sgap, mgap, egap, keep, hratio,
                                        flag != FLAG_MKM, params[P_PUSH_SOFT], seg_relax,
-                                       part_w)
+                                       params[P_PER_PART] > 0.5)
                 dx, dy, dz = tx - sx, ty - sy, tz - sz
                 dn = np.sqrt(dx * dx + dy * dy + dz * dz)
                 if dn <= reach:

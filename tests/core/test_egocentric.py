@@ -13,6 +13,7 @@ from egonorm_core import body as B
 from egonorm_core import egocentric as eg
 from egonorm_core import geometry as geo
 from egonorm_core.bvh import clip_to_motion, read_bvh
+from egonorm_core.decode import decode_effector
 from egonorm_core.egocentric_ref import decode_ref, encode_ref
 from egonorm_core.methods import MethodSettings
 from egonorm_core.retarget import Retargeter
@@ -48,7 +49,7 @@ def _decode(a: dict, tgt, e: int, G: np.ndarray, P: np.ndarray, verts: np.ndarra
             frames: np.ndarray, seg_len: np.ndarray, tau_floor: float,
             part: np.ndarray) -> np.ndarray:
     """The kernel's decode of effector e on the avatar pose (G, P) from the tables ``a``."""
-    return np.array(eg.decode_effector(
+    return np.array(decode_effector(
         e, G, P, a["fcorr"], verts, tgt.body.tris.astype(np.int32), frames,
         a["tgt_capj"][:, 0].copy(), a["tgt_capj"][:, 1].copy(), a["cap_r_t"], a["capoff_t"],
         tgt.body.floor_height, a["limbs_t"][:, 2].copy(), a["ncomp"], a["ctype"], a["cidx"],

@@ -31,7 +31,7 @@ def _push_through_capsule(xs: np.ndarray, soft: float) -> np.ndarray:
                              np.zeros((0, 4)),
                              np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int32),
                              np.zeros((4, 1)), np.full(4, 1e300), np.zeros(4), 0.05, 1.0,
-                             True, soft, False, 0.0)
+                             True, soft, False, False)
         out.append(px)
     return np.asarray(out)
 
