@@ -48,14 +48,15 @@ def _load(path: Path):
     return motion, performer_from_clip(clip, "auto", None, name=path.stem)
 
 
-def _time_steps(rts: list[Retargeter], motion, frames: int) -> np.ndarray:
+def _time_steps(rts: list[Retargeter], motion, frames: int, start: int = 0) -> np.ndarray:
+    """Time of each step [ns] over ``frames`` consecutive frames of the clip from ``start``."""
     rot = np.ascontiguousarray(motion.rotations)
     trans = np.ascontiguousarray(motion.translations)
     out = np.empty(frames * len(rts), dtype=np.int64)
     i = 0
     clock = time.perf_counter_ns
     for f in range(frames):
-        k = f % motion.num_frames
+        k = (start + f) % motion.num_frames
         for rt in rts:
             t0 = clock()
             rt.step(rot[k], trans[k])
@@ -211,7 +212,8 @@ VARIANTS: tuple[tuple[str, dict[str, Any]], ...] = (
 
 def _variants(frames: int, stream: Any) -> list[dict[str, Any]]:
     """Median step of each :data:`VARIANTS` entry, timed in turns (the same machine state
-    for all), CMU skeleton onto one ``child``."""
+    for all) that go through the clip (the frames the step table times), CMU skeleton onto
+    one ``child``."""
     from egonorm_server.characters import load_character
 
     motion, perf = _load(CMU)
@@ -222,9 +224,11 @@ def _variants(frames: int, stream: Any) -> list[dict[str, Any]]:
         rt.warmup()
         _time_steps([rt], motion, 20)
     samples: dict[str, list[np.ndarray]] = {name: [] for name in rts}
-    for _ in range(5):
+    turn = max(frames // 5, 10)
+    for i in range(5):
+        # each turn continues through the clip: the variants see the frames the table sees
         for name, rt in rts.items():
-            samples[name].append(_time_steps([rt], motion, max(frames // 5, 10)))
+            samples[name].append(_time_steps([rt], motion, turn, start=i * turn))
     out = [{"kind": "variant", "variant": name, **summary_us(np.concatenate(v))}
            for name, v in samples.items()]
     print(table(out, [("variant", "egonorm, cmu31 -> child", ""),
