@@ -47,7 +47,8 @@ def compiled_entry(kernel: Any, args: tuple[Any, ...]) -> Callable[..., Any] | N
     if overloads is None:
         return None
     cres = overloads.get(tuple(numba.typeof(a) for a in args))
-    return None if cres is None else cres.entry_point  # type: ignore[no-any-return]
+    # (numba's compile result; None from a numba without it: the dispatcher is used)
+    return getattr(cres, "entry_point", None)
 
 
 def njit(fn: F) -> F:
