@@ -111,7 +111,9 @@ def _push_out(e: int, px: float, py: float, pz: float, r_e: float, je: int,
                            effseg[e, 0], effseg[e, 1], effseg[e, 2])
     for _ in range(3):
         moved = False
-        for k in range(ncomp[e]):
+        # the components are the mesh's triangles first (handled as one mesh below), then
+        # the capsules and the floor
+        for k in range(tris.shape[0], ncomp[e]):
             typ = ctype[e, k]
             if typ == COMP_CAP:
                 i = cidx[e, k]
