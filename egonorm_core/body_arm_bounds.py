@@ -150,7 +150,7 @@ def arm_motion_bounds(ch: Character, build: BuildFn, take: TakePose, v: dict[str
         bound = d - hand_radius - s.margin
         key = "lower_arm_radius"
         floor = max(s.min_fraction * typical[key], lower_limits.get(key, 0.0))
-        limits[key] = min(limits.get(key, np.inf), bound)
+        limits[key] = min(limits.get(key, np.inf), max(bound, floor))
         if bound < v[key] - 5e-4:
             old = v[key]
             v[key] = max(bound, floor, min(old, floor))
