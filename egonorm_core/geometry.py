@@ -82,6 +82,14 @@ def triangle_frame(verts: NDArray[np.float64], tris: NDArray[np.int32], t: int
                    ) -> tuple[float, float, float, float, float, float, float, float, float]:
     """Orthonormal frame (e1, e2, n) of triangle t: e1 along edge ab, n the outward normal."""
     e1x, e1y, e1z, nx, ny, nz = triangle_cross(verts, tris, t)
+    return frame_of_cross(e1x, e1y, e1z, nx, ny, nz)
+
+
+@njit_inline
+def frame_of_cross(e1x: float, e1y: float, e1z: float, nx: float, ny: float, nz: float
+                   ) -> tuple[float, float, float, float, float, float, float, float, float]:
+    """The frame (e1, e2, n) of :func:`triangle_frame` from :func:`triangle_cross`'s edge
+    and normal (the identity for a degenerate triangle)."""
     nn = math.sqrt(nx * nx + ny * ny + nz * nz)
     ne = math.sqrt(e1x * e1x + e1y * e1y + e1z * e1z)
     if nn < _TINY or ne < _TINY:
@@ -207,18 +215,22 @@ def triangle_spheres_into(verts: NDArray[np.float64], tris: NDArray[np.int32],
                           out: NDArray[np.float64]) -> None:
     """Bounding spheres (T, 4) = (centroid x, y, z, radius) of the triangles [m]."""
     for t in range(tris.shape[0]):
-        a, b, c = tris[t, 0], tris[t, 1], tris[t, 2]
-        cx = (verts[a, 0] + verts[b, 0] + verts[c, 0]) / 3.0
-        cy = (verts[a, 1] + verts[b, 1] + verts[c, 1]) / 3.0
-        cz = (verts[a, 2] + verts[b, 2] + verts[c, 2]) / 3.0
-        r2 = 0.0
-        for v in (a, b, c):
-            d2 = (verts[v, 0] - cx) ** 2 + (verts[v, 1] - cy) ** 2 + (verts[v, 2] - cz) ** 2
-            r2 = max(r2, d2)
-        out[t, 0] = cx
-        out[t, 1] = cy
-        out[t, 2] = cz
-        out[t, 3] = math.sqrt(r2)
+        out[t, 0], out[t, 1], out[t, 2], out[t, 3] = triangle_sphere(verts, tris, t)
+
+
+@njit_inline
+def triangle_sphere(verts: NDArray[np.float64], tris: NDArray[np.int32], t: int
+                    ) -> tuple[float, float, float, float]:
+    """Bounding sphere (centroid x, y, z, radius) [m] of triangle t."""
+    a, b, c = tris[t, 0], tris[t, 1], tris[t, 2]
+    cx = (verts[a, 0] + verts[b, 0] + verts[c, 0]) / 3.0
+    cy = (verts[a, 1] + verts[b, 1] + verts[c, 1]) / 3.0
+    cz = (verts[a, 2] + verts[b, 2] + verts[c, 2]) / 3.0
+    r2 = 0.0
+    for v in (a, b, c):
+        d2 = (verts[v, 0] - cx) ** 2 + (verts[v, 1] - cy) ** 2 + (verts[v, 2] - cz) ** 2
+        r2 = max(r2, d2)
+    return cx, cy, cz, math.sqrt(r2)
 
 
 def triangle_neighbors(tris: NDArray[np.int32]) -> NDArray[np.int32]:
@@ -253,6 +265,12 @@ def vertex_normals_into(verts: NDArray[np.float64], tris: NDArray[np.int32],
             out[v, 0] += nx
             out[v, 1] += ny
             out[v, 2] += nz
+    _normalize_rows(out)
+
+
+@njit_inline
+def _normalize_rows(out: NDArray[np.float64]) -> None:
+    """Each row (N, 3) scaled to unit length (rows shorter than 1e-12 left as they are)."""
     for i in range(out.shape[0]):
         n = math.sqrt(out[i, 0] ** 2 + out[i, 1] ** 2 + out[i, 2] ** 2)
         if n > _TINY:
@@ -365,46 +383,9 @@ def mesh_tables_into(verts: NDArray[np.float64], tris: NDArray[np.int32],
             vnormals[v, 0] += nx
             vnormals[v, 1] += ny
             vnormals[v, 2] += nz
-        # the frame (as triangle_frame)
-        nn = math.sqrt(nx * nx + ny * ny + nz * nz)
-        ne = math.sqrt(e1x * e1x + e1y * e1y + e1z * e1z)
-        if nn < _TINY or ne < _TINY:
-            for i in range(9):
-                frames[t, i] = 0.0
-            frames[t, 0] = 1.0
-            frames[t, 4] = 1.0
-            frames[t, 8] = 1.0
-        else:
-            nx /= nn
-            ny /= nn
-            nz /= nn
-            e1x /= ne
-            e1y /= ne
-            e1z /= ne
-            frames[t, 0] = e1x
-            frames[t, 1] = e1y
-            frames[t, 2] = e1z
-            frames[t, 3] = ny * e1z - nz * e1y
-            frames[t, 4] = nz * e1x - nx * e1z
-            frames[t, 5] = nx * e1y - ny * e1x
-            frames[t, 6] = nx
-            frames[t, 7] = ny
-            frames[t, 8] = nz
-        # the bounding sphere (as triangle_spheres_into)
-        cx = (verts[a, 0] + verts[b, 0] + verts[c, 0]) / 3.0
-        cy = (verts[a, 1] + verts[b, 1] + verts[c, 1]) / 3.0
-        cz = (verts[a, 2] + verts[b, 2] + verts[c, 2]) / 3.0
-        r2 = 0.0
-        for v in (a, b, c):
-            d2 = (verts[v, 0] - cx) ** 2 + (verts[v, 1] - cy) ** 2 + (verts[v, 2] - cz) ** 2
-            r2 = max(r2, d2)
-        spheres[t, 0] = cx
-        spheres[t, 1] = cy
-        spheres[t, 2] = cz
-        spheres[t, 3] = math.sqrt(r2)
-    for i in range(vnormals.shape[0]):
-        n = math.sqrt(vnormals[i, 0] ** 2 + vnormals[i, 1] ** 2 + vnormals[i, 2] ** 2)
-        if n > _TINY:
-            vnormals[i, 0] /= n
-            vnormals[i, 1] /= n
-            vnormals[i, 2] /= n
+        f = frame_of_cross(e1x, e1y, e1z, nx, ny, nz)
+        for i in range(9):
+            frames[t, i] = f[i]
+        spheres[t, 0], spheres[t, 1], spheres[t, 2], spheres[t, 3] = \
+            triangle_sphere(verts, tris, t)
+    _normalize_rows(vnormals)
