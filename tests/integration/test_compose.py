@@ -182,17 +182,27 @@ def test_the_topology_runs(services: dict[str, Any], tmp_path: Path) -> None:
                 hello = msgpack.unpackb(await ws.recv())
                 assert hello["type"] == "hello"
                 await ws.send(msgpack.packb({"type": "subscribe", "avatars": ["child"]}))
-                seqs: list[int] = []
-                while len(seqs) < 5:
+                # frames (seq, streams) as they arrive; a frame is complete once the next
+                # one starts. Frames already on their way before the subscription took
+                # effect carry every stream; from the first `child`-only frame on, every
+                # frame must be `child` alone
+                frames: list[tuple[int, set[str]]] = []
+                for _ in range(2000):
                     msg = msgpack.unpackb(await asyncio.wait_for(ws.recv(), 30))
                     if msg["type"] != "pose":
                         continue
-                    # poses already on their way before the subscription took effect may
-                    # be of any stream; from the first `child` pose on, only `child`
-                    if seqs or msg["avatar"] == "child":
-                        assert msg["avatar"] == "child"
-                        seqs.append(msg["seq"])
-                return seqs
+                    if frames and frames[-1][0] == msg["seq"]:
+                        frames[-1][1].add(msg["avatar"])
+                    else:
+                        frames.append((msg["seq"], {msg["avatar"]}))
+                    done = frames[:-1]
+                    first = next((i for i, (_, a) in enumerate(done) if a == {"child"}), None)
+                    if first is not None:
+                        after = done[first:]
+                        assert all(a == {"child"} for _, a in after), after
+                        if len(after) >= 5:
+                            return [seq for seq, _ in after[:5]]
+                raise AssertionError(f"the subscription never took effect: {frames[-5:]}")
 
         for name in ("relay1", "relay2"):
             seqs = asyncio.run(poses(ports[name]))
